@@ -1,0 +1,36 @@
+# aoa-ipp — every target sets up its own virtual environment (.venv) from pyproject.toml.
+PYTHON ?= python3
+VENV   := .venv
+BIN    := $(VENV)/bin
+STAMP  := $(VENV)/.installed-stamp
+RUNS   ?= 100
+OUT    ?= results
+export RERUN_ANALYTICS := 0
+
+.DEFAULT_GOAL := help
+.PHONY: help venv test test-all sweep analyze check baselines bench soak clean
+
+help:  ## list the targets
+	@grep -E '^[a-z-]+:.*## ' $(MAKEFILE_LIST) | awk 'BEGIN{FS=":.*## "}{printf "  make %-10s %s\n", $$1, $$2}'
+
+$(STAMP): pyproject.toml
+	@test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
+	$(BIN)/python -m pip install -q --upgrade pip
+	$(BIN)/python -m pip install -q -e '.[dev,dask]'
+	-@$(BIN)/rerun analytics disable >/dev/null 2>&1
+	@touch $(STAMP)
+
+venv: $(STAMP)  ## create .venv and install the project with its dev and dask extras
+
+test: $(STAMP)  ## run the test suite (fast; excludes tests marked slow)
+	$(BIN)/python -m pytest -q -m "not slow"
+
+test-all: $(STAMP)  ## run every test, the slow ones too
+	$(BIN)/python -m pytest -q
+
+sweep: $(STAMP)  ## reproduce the paper's Tables 2-3 (scenario 1, l=1..4 x m=3..7, RUNS runs each; resumable)
+	$(BIN)/aoa-run -m experiment=table2_3 runs=$(RUNS) out=$(OUT)/table2_3
+	$(BIN)/aoa-analyze $(OUT)/table2_3
+
+clean:  ## remove the virtual environment and caches (keeps results/)
+	rm -rf $(VENV) .pytest_cache .hypothesis *.egg-info

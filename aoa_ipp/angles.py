@@ -1,0 +1,45 @@
+"""Angle semantics: the one home of wrapping and circular means.
+
+Every angle the project stores (heading ``phi``, bearings ``h_i``) lies in [-pi, pi).
+Angles are never averaged or differenced as plain numbers: differences go through
+:func:`wrap`, means through :func:`circular_mean`.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+TWO_PI = 2.0 * np.pi
+
+
+def wrap(angle):
+    """Wrap angles (any shape) to [-pi, pi).
+
+    ``(a + pi) mod 2pi - pi`` can round to exactly ``+pi`` for inputs a hair below
+    ``-pi`` (e.g. ``-pi - 1e-17``); those are mapped to ``-pi`` so the interval is
+    half-open as documented.
+    """
+    a = np.mod(np.asarray(angle, dtype=float) + np.pi, TWO_PI) - np.pi
+    return np.where(a >= np.pi, a - TWO_PI, a)
+
+
+def circular_mean(angles, weights, axis: int = -1, reference=None):
+    """Weighted circular mean of ``angles`` along ``axis``, wrapped to [-pi, pi).
+
+    Defined relative to a reference angle ``r`` (default: the first element along
+    ``axis``, i.e. the central sigma point in the UKF)::
+
+        mean = wrap(r + sum_i w_i * wrap(a_i - r))          (weights sum to 1)
+
+    This is exact for angles spread over less than pi around ``r`` and needs no
+    sin/cos; it equals the arithmetic mean when no angle crosses the +-pi seam.
+
+    Shapes: ``angles`` (..., n, ...) with ``n`` along ``axis``; ``weights`` (n,);
+    returns the shape of ``angles`` without ``axis``.
+    """
+    angles = np.asarray(angles, dtype=float)
+    moved = np.moveaxis(angles, axis, -1)
+    ref = moved[..., 0] if reference is None else np.asarray(reference, dtype=float)
+    diff = wrap(moved - ref[..., None])
+    # An explicit multiply-and-sum (not matmul/BLAS) keeps every element's result
+    # independent of how many others share the batch.
+    return wrap(ref + (diff * np.asarray(weights, dtype=float)).sum(axis=-1))

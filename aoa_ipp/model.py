@@ -1,0 +1,121 @@
+"""Vehicle and sensor model (paper Sec. 2): kinematics Eq. 1, bearings Eq. 4-6, noise Eq. 7.
+
+Units: km, s, rad. States are ``(..., 3)`` arrays ``[x, y, phi]``; beacon positions are
+``(..., B, 2)``; every function broadcasts over the leading dimensions.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .angles import wrap
+
+
+@dataclass(frozen=True)
+class ModelParams:
+    """Immutable parameters of the vehicle and the AOA sensor (SPEC "Model").
+
+    Defaults are the paper's scenario 1: V = 30 m/s, omega_max = 0.1 rad/s, T = 1 s.
+    """
+
+    V: float = 0.030
+    T: float = 1.0
+    omega_max: float = 0.1
+    q: tuple[float, float, float] = (1e-4, 1e-4, 1e-4)
+    sigma2: float = 6.8e-6
+    sigma2_min: float = 3.04e-4
+    d_min: float = 0.1
+
+    def __post_init__(self):
+        object.__setattr__(self, "q", tuple(float(v) for v in self.q))
+        for name in ("V", "T", "omega_max", "sigma2_min"):
+            value = getattr(self, name)
+            if not (np.isfinite(value) and value > 0):
+                raise ValueError(f"ModelParams.{name} must be finite and > 0, got {value!r}")
+        if not (np.isfinite(self.sigma2) and self.sigma2 >= 0):
+            raise ValueError(f"ModelParams.sigma2 must be finite and >= 0, got {self.sigma2!r}")
+        if not (np.isfinite(self.d_min) and self.d_min >= 0):
+            raise ValueError(f"ModelParams.d_min must be finite and >= 0, got {self.d_min!r}")
+        if len(self.q) != 3 or not all(np.isfinite(v) and v >= 0 for v in self.q):
+            raise ValueError(f"ModelParams.q must be 3 finite values >= 0, got {self.q!r}")
+
+    @property
+    def Q(self) -> np.ndarray:
+        """Process noise covariance ``diag(q * T^2 / 2)``, shape (3, 3)."""
+        return np.diag(np.asarray(self.q) * self.T**2 / 2.0)
+
+
+def kinematics(state, omega, params: ModelParams):
+    """Eq. 1: one step of the constant-speed unicycle with turn rate ``omega``.
+
+    ``x' = x + T V cos(phi + T omega / 2)``, ``y' = y + T V sin(phi + T omega / 2)``,
+    ``phi' = wrap(phi + T omega)``. Shapes: state (..., 3), omega (...) -> (..., 3).
+    No process noise is added here.
+    """
+    state = np.asarray(state, dtype=float)
+    omega = np.asarray(omega, dtype=float)
+    T, V = params.T, params.V
+    arc = state[..., 2] + 0.5 * T * omega
+    out = np.empty(np.broadcast_shapes(state.shape, omega.shape + (3,)))
+    out[..., 0] = state[..., 0] + T * V * np.cos(arc)
+    out[..., 1] = state[..., 1] + T * V * np.sin(arc)
+    out[..., 2] = wrap(state[..., 2] + T * omega)
+    return out
+
+
+def kinematics_jacobian(state, omega, params: ModelParams):
+    """Jacobian F = d f / d x of Eq. 1, shape (..., 3, 3), used by the PCRLB."""
+    state = np.asarray(state, dtype=float)
+    omega = np.asarray(omega, dtype=float)
+    T, V = params.T, params.V
+    arc = state[..., 2] + 0.5 * T * omega
+    shape = np.broadcast_shapes(state.shape[:-1], omega.shape)
+    F = np.zeros(shape + (3, 3))
+    F[..., 0, 0] = F[..., 1, 1] = F[..., 2, 2] = 1.0
+    F[..., 0, 2] = -T * V * np.sin(arc)
+    F[..., 1, 2] = T * V * np.cos(arc)
+    return F
+
+
+def beacon_offsets(state, beacons):
+    """``b_i - p`` for every beacon: state (..., 3), beacons (..., B, 2) -> (..., B, 2)."""
+    state = np.asarray(state, dtype=float)
+    return np.asarray(beacons, dtype=float) - state[..., None, :2]
+
+
+def bearings(state, beacons):
+    """Eq. 6: ``h_i(x) = wrap(atan2(y_bi - y, x_bi - x) - phi)``, shape (..., B).
+
+    The bearing is relative to the vehicle's heading. A subset of beacons is measured by
+    passing that subset (or by masking the result; see :mod:`aoa_ipp.ukf`).
+    """
+    d = beacon_offsets(state, beacons)
+    return wrap(np.arctan2(d[..., 1], d[..., 0]) - np.asarray(state)[..., 2:3])
+
+
+def distances(state, beacons):
+    """Vehicle-beacon distances ``d_i`` in km, shape (..., B)."""
+    d = beacon_offsets(state, beacons)
+    return np.sqrt(d[..., 0] ** 2 + d[..., 1] ** 2)
+
+
+def measurement_variance(state, beacons, params: ModelParams):
+    """Eq. 7: diagonal of R, ``sigma2 * d_i^2 + sigma2_min``, shape (..., B)."""
+    d = beacon_offsets(state, beacons)
+    return params.sigma2 * (d[..., 0] ** 2 + d[..., 1] ** 2) + params.sigma2_min
+
+
+def bearings_jacobian(state, beacons):
+    """Jacobian H = d h / d x of Eq. 6, shape (..., B, 3).
+
+    ``d h_i / d x = (y_bi - y) / d_i^2``, ``d h_i / d y = -(x_bi - x) / d_i^2``,
+    ``d h_i / d phi = -1``.
+    """
+    d = beacon_offsets(state, beacons)
+    r2 = d[..., 0] ** 2 + d[..., 1] ** 2
+    H = np.empty(d.shape[:-1] + (3,))
+    H[..., 0] = d[..., 1] / r2
+    H[..., 1] = -d[..., 0] / r2
+    H[..., 2] = -1.0
+    return H

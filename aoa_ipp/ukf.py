@@ -1,0 +1,235 @@
+"""Additive-noise unscented Kalman filter (paper Eq. 8), batched over leading dimensions.
+
+Van der Merwe scaled sigma points, ``2n + 1 = 7`` for the state ``[x, y, phi]``, ordered
+as filterpy orders them: the mean, then ``mean + col_k(L)``, then ``mean - col_k(L)``,
+where ``L`` is the lower Cholesky factor of ``(n + lambda) P``.
+
+Angle handling: the heading mean and every bearing mean are :func:`circular_mean` taken
+relative to the central sigma point; every heading and bearing residual is wrapped.
+
+Shapes: means ``(..., 3)``, covariances ``(..., 3, 3)``, sigma points ``(..., 7, 3)``,
+beacons ``(..., B, 2)``, bearings and heard masks ``(..., B)``. All leading dimensions
+broadcast. Every reduction is an explicit sum over a short axis, so the result for one
+element of a batch does not depend on the rest of the batch (bit for bit).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from functools import cached_property
+
+import numpy as np
+
+from .angles import circular_mean, wrap
+from .model import ModelParams, bearings, kinematics, measurement_variance
+
+N_STATE = 3
+
+
+class CovarianceNotPositiveDefinite(FloatingPointError):
+    """A filter covariance is not (numerically) positive definite or not finite.
+
+    ``batch_index`` is a tuple of index arrays into the leading dimensions of the batch
+    that failed (as returned by ``numpy.nonzero``); ``stage`` names the filter stage.
+    Callers that know which runs the batch holds (the simulator) translate the index to
+    run numbers in ``runs``.
+    """
+
+    def __init__(self, stage: str, batch_index, runs=None):
+        self.stage = stage
+        self.batch_index = tuple(np.asarray(i) for i in batch_index)
+        self.runs = None if runs is None else [int(r) for r in runs]
+        where = f"runs {self.runs}" if self.runs is not None else f"batch elements {list(zip(*[i.tolist() for i in self.batch_index]))}"
+        super().__init__(f"covariance not positive definite at the {stage} step for {where}")
+
+
+@dataclass(frozen=True)
+class UKFParams:
+    """Sigma-point parameters and the sigma-point convention of the update.
+
+    ``redraw=True`` (default, filterpy 2.x and Stone Soup) draws fresh sigma points from
+    the predicted mean and covariance before the update; ``redraw=False`` (filterpy 1.4.5)
+    reuses the propagated points. The planner uses the same convention as the filter.
+    """
+
+    alpha: float = 1.0
+    beta: float = 2.0
+    kappa: float = 0.0
+    redraw: bool = True
+
+    def __post_init__(self):
+        if not (np.isfinite(self.alpha) and self.alpha > 0):
+            raise ValueError(f"UKFParams.alpha must be > 0, got {self.alpha!r}")
+        if not np.isfinite(self.beta) or not np.isfinite(self.kappa):
+            raise ValueError("UKFParams.beta and kappa must be finite")
+        if N_STATE + self.lam <= 0:
+            raise ValueError(f"UKFParams: n + lambda = {N_STATE + self.lam} must be > 0")
+
+    @property
+    def lam(self) -> float:
+        return self.alpha**2 * (N_STATE + self.kappa) - N_STATE
+
+    @cached_property
+    def weights(self) -> tuple[np.ndarray, np.ndarray]:
+        """Mean and covariance weights ``(Wm, Wc)``, each shape (7,)."""
+        n, lam = N_STATE, self.lam
+        wm = np.full(2 * n + 1, 0.5 / (n + lam))
+        wc = wm.copy()
+        wm[0] = lam / (n + lam)
+        wc[0] = lam / (n + lam) + 1.0 - self.alpha**2 + self.beta
+        wm.flags.writeable = False
+        wc.flags.writeable = False
+        return wm, wc
+
+
+def cholesky3(A):
+    """Closed-form lower Cholesky factor of symmetric 3x3 matrices.
+
+    Shapes: A (..., 3, 3) -> (L (..., 3, 3), ok (...)). ``ok`` is False where A is not
+    positive definite or not finite; L is NaN there.
+    """
+    A = np.asarray(A, dtype=float)
+    a00, a10, a11 = A[..., 0, 0], A[..., 1, 0], A[..., 1, 1]
+    a20, a21, a22 = A[..., 2, 0], A[..., 2, 1], A[..., 2, 2]
+    with np.errstate(invalid="ignore", divide="ignore"):
+        l00 = np.sqrt(np.where(a00 > 0, a00, np.nan))
+        l10 = a10 / l00
+        l20 = a20 / l00
+        r11 = a11 - l10 * l10
+        l11 = np.sqrt(np.where(r11 > 0, r11, np.nan))
+        l21 = (a21 - l20 * l10) / l11
+        r22 = a22 - l20 * l20 - l21 * l21
+        l22 = np.sqrt(np.where(r22 > 0, r22, np.nan))
+    L = np.zeros(A.shape)
+    L[..., 0, 0], L[..., 1, 0], L[..., 2, 0] = l00, l10, l20
+    L[..., 1, 1], L[..., 2, 1], L[..., 2, 2] = l11, l21, l22
+    ok = np.isfinite(l00) & np.isfinite(l11) & np.isfinite(l22) & np.isfinite(l10) & np.isfinite(l20) & np.isfinite(l21)
+    return L, ok
+
+
+def _raise_if_failed(ok, stage: str):
+    if not np.all(ok):
+        raise CovarianceNotPositiveDefinite(stage, np.nonzero(~np.asarray(ok)))
+
+
+def sigma_points(mean, cov, ukf: UKFParams, check: bool = True):
+    """Scaled sigma points, shape (..., 7, 3): ``[m, m + L_k, m - L_k]`` (headings wrapped).
+
+    With ``check`` a covariance that is not positive definite raises
+    :class:`CovarianceNotPositiveDefinite`; without it those elements come back as NaN.
+    """
+    mean = np.asarray(mean, dtype=float)
+    L, ok = cholesky3((N_STATE + ukf.lam) * np.asarray(cov, dtype=float))
+    if check:
+        _raise_if_failed(ok, "sigma-point")
+    cols = np.swapaxes(L, -1, -2)  # row k = column k of L
+    shape = np.broadcast_shapes(mean.shape[:-1], cols.shape[:-2])
+    pts = np.empty(shape + (2 * N_STATE + 1, N_STATE))
+    pts[..., 0, :] = mean
+    pts[..., 1 : N_STATE + 1, :] = mean[..., None, :] + cols
+    pts[..., N_STATE + 1 :, :] = mean[..., None, :] - cols
+    pts[..., 2] = wrap(pts[..., 2])
+    return pts
+
+
+def state_mean(points, ukf: UKFParams):
+    """Weighted mean of state sigma points (..., 7, 3) -> (..., 3); heading circular."""
+    wm, _ = ukf.weights
+    out = np.empty(points.shape[:-2] + (N_STATE,))
+    out[..., 0] = (points[..., 0] * wm).sum(axis=-1)
+    out[..., 1] = (points[..., 1] * wm).sum(axis=-1)
+    out[..., 2] = circular_mean(points[..., 2], wm)
+    return out
+
+
+def state_residuals(points, mean):
+    """``points - mean`` with the heading residual wrapped: (..., 7, 3)."""
+    d = points - mean[..., None, :]
+    d[..., 2] = wrap(d[..., 2])
+    return d
+
+
+def weighted_outer(a, b, wc):
+    """``sum_i wc_i a_i b_i^T`` for a (..., 7, p), b (..., 7, q) -> (..., p, q)."""
+    return (wc[:, None, None] * a[..., :, :, None] * b[..., :, None, :]).sum(axis=-3)
+
+
+def symmetrize(P):
+    """``(P + P^T) / 2`` over the last two axes."""
+    return 0.5 * (P + np.swapaxes(P, -1, -2))
+
+
+def predict(mean, cov, omega, model: ModelParams, ukf: UKFParams, check: bool = True):
+    """UKF prediction with turn rate ``omega`` (Eq. 1 through the unscented transform).
+
+    Shapes: mean (..., 3), cov (..., 3, 3), omega (...) -> (mean (..., 3),
+    cov (..., 3, 3), propagated sigma points (..., 7, 3)). The predicted covariance is
+    ``sum Wc (X_i - m)(X_i - m)^T + Q``, symmetrized.
+    """
+    pts = sigma_points(mean, cov, ukf, check=check)
+    omega = np.asarray(omega, dtype=float)[..., None]
+    prop = kinematics(pts, omega, model)
+    m = state_mean(prop, ukf)
+    d = state_residuals(prop, m)
+    P = symmetrize(weighted_outer(d, d, ukf.weights[1]) + model.Q)
+    return m, P, prop
+
+
+def _innovation_terms(mean, cov, heard, beacons, model, ukf, points, check):
+    """Shared part of :func:`update` and :func:`covariance_update`.
+
+    Returns predicted bearings ``zhat`` (..., B), masked innovation covariance
+    ``S`` (..., B, B) and gain ``K`` (..., 3, B). Unheard beacons get zero residuals and
+    a unit diagonal in S, which makes their gain column exactly zero, so the result equals
+    the update with only the heard beacons.
+    """
+    if points is None or ukf.redraw:
+        points = sigma_points(mean, cov, ukf, check=check)
+    wc = ukf.weights[1]
+    heard = np.asarray(heard, dtype=bool)
+    beacons = np.asarray(beacons, dtype=float)
+    Z = bearings(points, beacons[..., None, :, :])  # (..., 7, B)
+    zhat = circular_mean(Z, ukf.weights[0], axis=-2)
+    dz = wrap(Z - zhat[..., None, :]) * heard[..., None, :]
+    dx = state_residuals(points, mean)
+    R = measurement_variance(mean, beacons, model)
+    B = R.shape[-1]
+    eye = np.eye(B, dtype=bool)
+    S = weighted_outer(dz, dz, wc)
+    S = np.where(eye, S + np.where(heard, R, 1.0)[..., None, :], S)
+    Pxz = weighted_outer(dx, dz, wc)
+    # K = Pxz S^-1  <=>  S K^T = Pxz^T (S symmetric)
+    K = np.swapaxes(np.linalg.solve(S, np.swapaxes(Pxz, -1, -2)), -1, -2)
+    return zhat, S, K
+
+
+def covariance_update(mean, cov, heard, beacons, model: ModelParams, ukf: UKFParams,
+                      points=None, check: bool = True):
+    """Covariance part of the UKF update, ``P - K S K^T``, needing no measurement value.
+
+    This is what the planners evaluate at candidate waypoints (SPEC "Objective"): R is
+    evaluated at ``mean``. ``points`` are the propagated sigma points from
+    :func:`predict`, used only when ``ukf.redraw`` is False. Returns (..., 3, 3).
+    """
+    _, S, K = _innovation_terms(mean, cov, heard, beacons, model, ukf, points, check)
+    P = symmetrize(cov - K @ S @ np.swapaxes(K, -1, -2))
+    if check:
+        _raise_if_failed(cholesky3(P)[1], "update")
+    return P
+
+
+def update(mean, cov, z, heard, beacons, model: ModelParams, ukf: UKFParams,
+           points=None, check: bool = True):
+    """UKF measurement update with bearings ``z`` (..., B) from the beacons where ``heard``.
+
+    ``z`` entries of unheard beacons are ignored (they may be NaN). R(x) is evaluated at
+    the predicted mean. Returns (mean (..., 3) with heading wrapped, cov (..., 3, 3)).
+    """
+    heard = np.asarray(heard, dtype=bool)
+    zhat, S, K = _innovation_terms(mean, cov, heard, beacons, model, ukf, points, check)
+    innovation = np.where(heard, wrap(np.where(heard, z, 0.0) - zhat), 0.0)
+    m = mean + (K * innovation[..., None, :]).sum(axis=-1)
+    m[..., 2] = wrap(m[..., 2])
+    P = symmetrize(cov - K @ S @ np.swapaxes(K, -1, -2))
+    if check:
+        _raise_if_failed(cholesky3(P)[1], "update")
+    return m, P
