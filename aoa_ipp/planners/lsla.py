@@ -1,0 +1,179 @@
+"""Planner 1: the l-step look-ahead over the turn rate (LSLA), batched over runs and nodes.
+
+At every step the tree of depth ``l`` is expanded from the filter's belief: each node has
+``m`` children with turn rates ``np.linspace(-omega_max, omega_max, m)`` (the Eq. 1 reading;
+the arc offset ``T omega / 2`` of Eq. 17 is applied inside :func:`aoa_ipp.model.kinematics`).
+A node is evaluated from its parent's belief by a UKF prediction with the child's turn rate
+followed by the covariance-only update with R at the predicted mean (SPEC "Objective"),
+using the beacons the vehicle hears now. The node's mean stays at the prediction and its
+covariance is the updated one; its children propagate from that.
+
+Node objective (Eq. 11 and the options of SPEC "Objective"): ``det`` of the updated
+covariance (``posterior``), ``det`` of the predicted covariance (``predicted``), or trace /
+log det of the updated covariance. Branch cost: the sum of the node objectives along the
+branch (``branch="all"``) or the leaf's objective (``branch="leaf"``). The proximity
+constraint of Eq. 16 makes a node closer than ``d_min`` to an active beacon infeasible,
+and with it every branch through it.
+
+Batching: level ``j`` of the tree holds ``m**j`` nodes for each of the N runs, arrays
+``(N, m**j, ...)``; node ``i`` of level ``j`` has children ``i*m + k``, k = 0..m-1, so the
+index of a leaf written in base m lists the turn-rate indices along its branch, first step
+most significant. Each level is one call of :func:`aoa_ipp.ukf.predict` (sigma points drawn
+once per parent, the m turn rates broadcast) and one of :func:`aoa_ipp.ukf.covariance_update`.
+Every operation is elementwise or a reduction over a short per-run axis, so a run's decision
+does not depend on the other runs of the batch (bit for bit).
+"""
+from __future__ import annotations
+
+import numbers
+
+import numpy as np
+
+from .. import ukf as ukf_mod
+from ..model import ModelParams, distances
+from ..objectives import OBJECTIVES, score
+from ..ukf import UKFParams
+from .base import Belief, Decision, Planner
+
+BRANCH_MODES = ("all", "leaf")
+
+
+def _check_int(name: str, value, minimum: int) -> int:
+    if isinstance(value, (bool, np.bool_)) or not isinstance(value, numbers.Integral):
+        raise ValueError(f"LSLA.{name} must be an integer >= {minimum}, got {value!r}")
+    if value < minimum:
+        raise ValueError(f"LSLA.{name} must be >= {minimum}, got {value!r}")
+    return int(value)
+
+
+class LSLA(Planner):
+    """l-step look-ahead planner (SPEC "Planner 1"), memoryless (``state`` is passed through).
+
+    Parameters
+    ----------
+    l : look-ahead depth, >= 1.
+    m : children per node (turn rates evenly spaced over [-omega_max, omega_max]), >= 2.
+    objective : one of :data:`aoa_ipp.objectives.OBJECTIVES`.
+    branch : ``"all"`` (sum of node objectives along the branch) or ``"leaf"``.
+    predict_beacons : if True (beyond the paper), beacons at depth j are placed at
+        ``beacons + j * T * beacon_velocity``; if False (the paper) they stay where they are.
+    """
+
+    name = "lsla"
+
+    def __init__(self, l: int = 3, m: int = 3, objective: str = "posterior", branch: str = "all",
+                 predict_beacons: bool = False):
+        self.l = _check_int("l", l, 1)
+        self.m = _check_int("m", m, 2)
+        if objective not in OBJECTIVES:
+            raise ValueError(f"LSLA.objective must be one of {OBJECTIVES}, got {objective!r}")
+        if branch not in BRANCH_MODES:
+            raise ValueError(f"LSLA.branch must be one of {BRANCH_MODES}, got {branch!r}")
+        if not isinstance(predict_beacons, (bool, np.bool_)):
+            raise ValueError(f"LSLA.predict_beacons must be a bool, got {predict_beacons!r}")
+        self.objective = objective
+        self.branch = branch
+        self.predict_beacons = bool(predict_beacons)
+        self.plan_points = self.l
+
+    def params(self) -> dict:
+        return {"l": self.l, "m": self.m, "objective": self.objective, "branch": self.branch,
+                "predict_beacons": self.predict_beacons}
+
+    def __repr__(self) -> str:
+        return "LSLA(" + ", ".join(f"{k}={v!r}" for k, v in self.params().items()) + ")"
+
+    def turn_rates(self, model: ModelParams) -> np.ndarray:
+        """The m candidate turn rates of every node, shape (m,)."""
+        return np.linspace(-model.omega_max, model.omega_max, self.m)
+
+    def _decide(self, state, belief: Belief, model: ModelParams, ukf: UKFParams):
+        """Decide for N runs: returns ``(Decision, state)``; see :class:`Decision` for shapes.
+
+        Infeasible nodes (Eq. 16, or a candidate covariance that is not finite and positive
+        definite, which scores +inf) are never chosen. If no branch of a run is feasible the
+        vehicle steers away: the first-step turn rate whose waypoint is farthest from the
+        nearest active beacon, cost = that first-level node's objective (or the objective
+        of the current covariance if that is not finite); the rest of its branch repeats the
+        same rule greedily down the tree so that ``branch`` and ``plan`` stay finite.
+        """
+        l, m = self.l, self.m
+        omegas = self.turn_rates(model)
+        mean0 = np.asarray(belief.mean, dtype=float)
+        cov0 = np.asarray(belief.cov, dtype=float)
+        n = mean0.shape[0]
+        heard = np.asarray(belief.heard, dtype=bool)
+        # Positions of beacons that are not heard never matter (zero gain, no constraint);
+        # zeroing them lets callers pass NaN for a lost beacon.
+        beacons = np.where(heard[..., None], np.asarray(belief.beacons, dtype=float), 0.0)
+        if self.predict_beacons:
+            velocity = np.where(heard[..., None], np.asarray(belief.beacon_velocity, dtype=float), 0.0)
+        heard_nodes = heard[:, None, None, :]  # (N, 1 parent axis, 1 child axis, B)
+        predicted = self.objective == "predicted"
+        leaf_only = self.branch == "leaf"
+
+        mean = mean0[:, None, :]  # (N, P, 3) with P = m**(j-1) parents
+        cov = cov0[:, None, :, :]
+        cost = np.zeros((n, 1))
+        ok = np.ones((n, 1), dtype=bool)
+        level_means = []  # (N, m**j, 3) for j = 1..l
+        level_clearance = []  # (N, m**j) distance to the nearest active beacon
+        first_objective = None
+        for j in range(1, l + 1):
+            bj = beacons + (j * model.T) * velocity if self.predict_beacons else beacons
+            bj = bj[:, None, None, :, :]
+            # One prediction per level: sigma points drawn once per parent, m turn rates broadcast.
+            m_pred, p_pred, points = ukf_mod.predict(mean[:, :, None, :], cov[:, :, None, :, :],
+                                                     omegas, model, ukf, check=False)
+            if predicted and j == l:
+                p_upd = None  # a leaf's updated covariance is used by nothing
+            else:
+                p_upd = ukf_mod.covariance_update(m_pred, p_pred, heard_nodes, bj, model, ukf,
+                                                  points=points, check=False)
+            scored = p_pred if predicted else p_upd
+            node_obj = score(scored, self.objective)  # (N, P, m)
+            clearance = np.where(heard_nodes, distances(m_pred, bj), np.inf).min(axis=-1)
+            node_ok = ~(clearance < model.d_min) & np.isfinite(node_obj)
+            if j == l:
+                # A leaf whose scored covariance is not positive definite is infeasible. An
+                # inner node's broken covariance makes all its descendants NaN (+inf) anyway.
+                node_ok &= ukf_mod.cholesky3(scored)[1]
+            size = mean.shape[1] * m
+            ok = (ok[:, :, None] & node_ok).reshape(n, size)
+            cost = (node_obj if leaf_only else cost[:, :, None] + node_obj).reshape(n, size)
+            mean = m_pred.reshape(n, size, 3)
+            if j < l:
+                cov = p_upd.reshape(n, size, 3, 3)
+            level_means.append(mean)
+            level_clearance.append(clearance.reshape(n, size))
+            if j == 1:
+                first_objective = node_obj.reshape(n, m)
+
+        total = np.where(ok, cost, np.inf)
+        leaf = np.argmin(total, axis=1)  # first minimum: ties go to the lowest index
+        rows = np.arange(n)
+        chosen_cost = total[rows, leaf]
+        feasible = np.isfinite(chosen_cost)
+        # index of the chosen branch's node at level j: leaf // m**(l - j)
+        index = [leaf // m ** (l - j) for j in range(1, l + 1)]
+
+        if not np.all(feasible):
+            # Steer away: at each level take the child farthest from the nearest active beacon
+            # (NaN clearance, a broken candidate, counts as nearest).
+            parent = np.zeros(n, dtype=int)
+            for j in range(l):
+                children = parent[:, None] * m + np.arange(m)
+                clear = level_clearance[j][rows[:, None], children]
+                clear = np.where(np.isnan(clear), -np.inf, clear)
+                pick = children[rows, np.argmax(clear, axis=1)]
+                index[j] = np.where(feasible, index[j], pick)
+                parent = pick
+            away = first_objective[rows, index[0]]
+            fallback = score(cov0, self.objective)
+            away = np.where(np.isfinite(away), away, fallback)
+            chosen_cost = np.where(feasible, chosen_cost, away)
+
+        branch = np.stack([omegas[idx % m] for idx in index], axis=1)  # (N, l)
+        plan = np.stack([level_means[j][rows, index[j], :2] for j in range(l)], axis=1)  # (N, l, 2)
+        decision = Decision(omega=branch[:, 0].copy(), cost=chosen_cost, branch=branch, plan=plan)
+        return decision, state

@@ -1,0 +1,180 @@
+"""The closed loop for a batch of Monte Carlo runs (SPEC "Scenarios", "Randomness").
+
+Per step k = 0..K: the planner decides from the belief at k; for k < K the true vehicle
+moves by Eq. 1 plus process noise, the filter predicts with the same turn rate, the
+beacons heard at k+1 are measured (Eq. 4-7, noise at the true distance) and the filter
+updates. k = 0 is the prior: no measurement is taken.
+
+Randomness: run ``i`` of seed ``s`` owns ``SeedSequence(s, spawn_key=(i,))`` — the i-th
+child of ``SeedSequence(s).spawn(runs)`` — split into five streams (initial error, beacon
+paths, process noise, measurement noise, planner). So run i is the same whether simulated
+alone or in any batch, and sees the same beacons and noises under every planner (common
+random numbers).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .angles import wrap
+from .beacons import RandomWaypointBeacons, StationaryBeacons, active_mask
+from .model import ModelParams, bearings, kinematics, measurement_variance
+from .planners.base import Belief, Planner
+from .trajectory import Trajectory
+from .ukf import CovarianceNotPositiveDefinite, UKFParams, cholesky3, predict, update
+
+STREAMS = ("initial", "beacons", "process", "measurement", "planner")
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """One experiment's world: model, duration, start, prior, beacons, beacon losses.
+
+    x0 (3,) true start; P0 (3, 3) prior covariance (the filter starts at x0 + e,
+    e ~ N(0, P0)); loss: ``(beacon, time)`` pairs.
+    """
+
+    model: ModelParams
+    duration: float
+    x0: np.ndarray
+    P0: np.ndarray
+    beacons: StationaryBeacons | RandomWaypointBeacons
+    loss: tuple[tuple[int, float], ...] = ()
+    name: str = ""
+
+    def __post_init__(self):
+        x0 = np.asarray(self.x0, dtype=float).reshape(3)
+        P0 = np.asarray(self.P0, dtype=float).reshape(3, 3)
+        object.__setattr__(self, "x0", x0)
+        object.__setattr__(self, "P0", P0)
+        object.__setattr__(self, "loss", tuple((int(b), float(t)) for b, t in self.loss))
+        if not np.all(np.isfinite(x0)):
+            raise ValueError("Scenario.x0 must be finite")
+        if not np.allclose(P0, P0.T) or not cholesky3(P0)[1]:
+            raise ValueError("Scenario.P0 must be symmetric positive definite")
+        if not (np.isfinite(self.duration) and self.duration >= self.model.T):
+            raise ValueError(f"Scenario.duration must be >= T, got {self.duration}")
+        active_mask(self.loss, self.beacons.count, np.zeros(1))  # validates beacon indices
+
+    @property
+    def n_steps(self) -> int:
+        """K, the number of steps after the initial state."""
+        return int(round(self.duration / self.model.T))
+
+    @property
+    def times(self) -> np.ndarray:
+        return np.arange(self.n_steps + 1) * self.model.T
+
+    @property
+    def box(self) -> tuple[float, float, float, float]:
+        """Environment box (xmin, xmax, ymin, ymax) km, where RIG samples waypoints.
+
+        Random-waypoint beacons: their square. Stationary beacons: the bounding box of the
+        beacons and the start, padded by max(2 km, 10 % of its larger side).
+        """
+        if isinstance(self.beacons, RandomWaypointBeacons):
+            h = self.beacons.area / 2
+            return (-h, h, -h, h)
+        pts = np.vstack([np.asarray(self.beacons.positions), self.x0[None, :2]])
+        lo, hi = pts.min(axis=0), pts.max(axis=0)
+        pad = max(2.0, 0.1 * float(np.max(hi - lo)))
+        return (float(lo[0] - pad), float(hi[0] + pad), float(lo[1] - pad), float(hi[1] + pad))
+
+
+def run_streams(seed: int, run: int) -> dict[str, np.random.Generator]:
+    """The five named random streams of run ``run`` (see module docstring)."""
+    children = np.random.SeedSequence(int(seed), spawn_key=(int(run),)).spawn(len(STREAMS))
+    return {name: np.random.default_rng(child) for name, child in zip(STREAMS, children)}
+
+
+def _draw_run(scenario: Scenario, streams) -> dict[str, np.ndarray]:
+    """Everything random about one run, drawn up front from its own streams."""
+    K, B = scenario.n_steps, scenario.beacons.count
+    L0, _ = cholesky3(scenario.P0)
+    beacon_pos, beacon_vel = scenario.beacons.track(K, scenario.model.T, streams["beacons"])
+    return {
+        "initial_error": L0 @ streams["initial"].standard_normal(3),
+        "beacons": beacon_pos,
+        "beacon_velocity": beacon_vel,
+        "process": streams["process"].standard_normal((K, 3)) * np.sqrt(np.diag(scenario.model.Q)),
+        "measurement": streams["measurement"].standard_normal((K + 1, B)),
+    }
+
+
+def simulate(scenario: Scenario, planner: Planner, ukf: UKFParams, seed: int, runs) -> Trajectory:
+    """Simulate the closed loop for the runs ``runs`` (run indices) in one batch.
+
+    Returns a :class:`Trajectory` with N = len(runs). A run whose filter covariance stops
+    being positive definite (or whose estimate is not finite) is stopped at that step:
+    its ``error`` names the run, step and stage, ``failed_step`` records the step, and its
+    arrays from that step on repeat its last good values; the other runs are unaffected.
+    """
+    runs = np.asarray(list(runs), dtype=int)
+    if runs.ndim != 1 or runs.size == 0:
+        raise ValueError("simulate needs at least one run index")
+    model = scenario.model
+    K, B, N = scenario.n_steps, scenario.beacons.count, runs.size
+    t = scenario.times
+
+    streams = [run_streams(seed, r) for r in runs]
+    draws = [_draw_run(scenario, s) for s in streams]
+    beacons = np.stack([d["beacons"] for d in draws])               # (N, K+1, B, 2)
+    beacon_vel = np.stack([d["beacon_velocity"] for d in draws])    # (N, K+1, B, 2)
+    process = np.stack([d["process"] for d in draws])               # (N, K, 3)
+    meas_noise = np.stack([d["measurement"] for d in draws])        # (N, K+1, B)
+    active = np.broadcast_to(active_mask(scenario.loss, B, t), (N, K + 1, B))
+    heard = active.copy()
+    heard[:, 0] = False
+
+    P = planner.plan_points
+    out = Trajectory(
+        run_index=runs.copy(), t=t,
+        truth=np.empty((N, K + 1, 3)), estimate=np.empty((N, K + 1, 3)),
+        covariance=np.empty((N, K + 1, 3, 3)), omega=np.empty((N, K + 1)),
+        bearings=np.full((N, K + 1, B), np.nan), heard=heard, beacons=beacons,
+        objective=np.empty((N, K + 1)), decision_time_s=np.empty((N, K + 1)),
+        plan=np.empty((N, K + 1, P, 2)), error=[None] * N,
+        failed_step=np.full(N, -1, dtype=int),
+    )
+    out.truth[:, 0] = scenario.x0
+    mean = scenario.x0 + np.stack([d["initial_error"] for d in draws])
+    mean[:, 2] = wrap(mean[:, 2])
+    cov = np.broadcast_to(scenario.P0, (N, 3, 3)).copy()
+    out.estimate[:, 0], out.covariance[:, 0] = mean, cov
+
+    state = planner.init_state([s["planner"] for s in streams], model)
+    failed = np.zeros(N, dtype=bool)
+    for k in range(K + 1):
+        belief = Belief(mean=mean, cov=cov, beacons=beacons[:, k],
+                        beacon_velocity=beacon_vel[:, k], heard=active[:, k])
+        decision, state = planner.decide(state, belief, model, ukf)
+        out.omega[:, k] = decision.omega
+        out.objective[:, k] = decision.cost
+        out.plan[:, k] = decision.plan
+        out.decision_time_s[:, k] = decision.wall_time_s / N
+        if k == K:
+            break
+        truth = kinematics(out.truth[:, k], decision.omega, model) + process[:, k]
+        truth[:, 2] = wrap(truth[:, 2])
+        out.truth[:, k + 1] = truth
+        b_next = beacons[:, k + 1]
+        z = wrap(bearings(truth, b_next)
+                 + np.sqrt(measurement_variance(truth, b_next, model)) * meas_noise[:, k + 1])
+        out.bearings[:, k + 1] = np.where(heard[:, k + 1], z, np.nan)
+
+        m_pred, P_pred, pts = predict(mean, cov, decision.omega, model, ukf, check=False)
+        m_new, P_new = update(m_pred, P_pred, z, heard[:, k + 1], b_next, model, ukf,
+                              points=pts, check=False)
+        ok = cholesky3(P_new)[1] & np.all(np.isfinite(m_new), axis=-1)
+        newly = ~ok & ~failed
+        for i in np.flatnonzero(newly):
+            exc = CovarianceNotPositiveDefinite("filter", (np.array([i]),), runs=[runs[i]])
+            out.error[i] = f"{exc} at step {k + 1}"
+            out.failed_step[i] = k + 1
+        failed |= newly
+        # A failed run keeps its last good belief so the batch stays well defined.
+        mean = np.where(failed[:, None], mean, m_new)
+        cov = np.where(failed[:, None, None], cov, P_new)
+        out.estimate[:, k + 1], out.covariance[:, k + 1] = mean, cov
+    return out
