@@ -198,8 +198,25 @@ def _innovation_terms(mean, cov, heard, beacons, model, ukf, points, check):
     S = np.where(eye, S + np.where(heard, R, 1.0)[..., None, :], S)
     Pxz = weighted_outer(dx, dz, wc)
     # K = Pxz S^-1  <=>  S K^T = Pxz^T (S symmetric)
-    K = np.swapaxes(np.linalg.solve(S, np.swapaxes(Pxz, -1, -2)), -1, -2)
+    K = np.swapaxes(_solve(S, np.swapaxes(Pxz, -1, -2)), -1, -2)
     return zhat, S, K
+
+
+def _solve(A, b):
+    """Batched ``A^-1 b``; elements whose A is singular come back as NaN, not an exception."""
+    try:
+        return np.linalg.solve(A, b)
+    except np.linalg.LinAlgError:
+        lead = np.broadcast_shapes(A.shape[:-2], b.shape[:-2])
+        A = np.broadcast_to(A, lead + A.shape[-2:])
+        b = np.broadcast_to(b, lead + b.shape[-2:])
+        out = np.full(lead + b.shape[-2:], np.nan)
+        for idx in np.ndindex(out.shape[:-2]):
+            try:
+                out[idx] = np.linalg.solve(A[idx], b[idx])
+            except np.linalg.LinAlgError:
+                pass
+        return out
 
 
 def covariance_update(mean, cov, heard, beacons, model: ModelParams, ukf: UKFParams,

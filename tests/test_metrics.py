@@ -1,0 +1,199 @@
+"""Known-answer tests of analysis.metrics (closed forms, brute-force loops, Monte Carlo oracles)."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from scipy import stats
+
+from analysis import metrics as M
+
+
+def _spd(rng, shape):
+    a = rng.normal(size=shape + (3, 3))
+    return a @ np.swapaxes(a, -1, -2) + 0.5 * np.eye(3)
+
+
+def test_heading_error_wraps_at_seam():
+    truth = np.array([[1.0, 2.0, np.pi - 1e-3]])
+    est = np.array([[0.5, 2.5, -np.pi + 1e-3]])
+    e = M.errors(truth, est)
+    np.testing.assert_allclose(e, [[0.5, -0.5, -2e-3]], atol=1e-12)
+
+
+def test_actual_objective_equals_np_cov_and_true_det():
+    rng = np.random.default_rng(1)
+    Sigma = np.array([[2.0, 0.3, 0.1], [0.3, 1.0, -0.2], [0.1, -0.2, 0.5]])
+    N, K1 = 2000, 5
+    e = rng.multivariate_normal(np.zeros(3), Sigma, size=(N, K1)) + [3.0, -1.0, 0.2]
+    A = M.actual_objective(e)
+    brute = np.array([np.linalg.det(np.cov(e[:, k].T)) for k in range(K1)])
+    np.testing.assert_allclose(A, brute, rtol=1e-12)
+    # det of a Wishart sample covariance: E = det(S) (N-2)(N-3)/(N-1)^2, rel. sd ~ sqrt(6/N)
+    rel = A / np.linalg.det(Sigma) - 1
+    assert np.all(np.abs(rel) < 4 * np.sqrt(6 / N))
+
+
+def test_theoretical_objective_is_mean_det():
+    rng = np.random.default_rng(2)
+    P = _spd(rng, (7, 4))
+    brute = np.array([np.mean([np.linalg.det(P[n, k]) for n in range(7)]) for k in range(4)])
+    np.testing.assert_allclose(M.theoretical_objective(P), brute, rtol=1e-12)
+
+
+def _decay_curve(t, L0=-2.0, Lf=-11.0, tau=50.0, t_plateau=300.0):
+    """log10 decays exponentially to exactly Lf after t_plateau (so the window mean is Lf)."""
+    L = Lf + (L0 - Lf) * np.exp(-t / tau)
+    L[t >= t_plateau] = Lf
+    return L
+
+
+def test_settling_time_of_exponential_decay():
+    t = np.arange(501.0)
+    L = _decay_curve(t)
+    # |L - Lf| = 9 exp(-t/50) <= 0.05 * 9  <=>  t >= 50 ln 20 = 149.79 -> first grid point 150
+    expected = np.ceil(50 * np.log(20.0))
+    assert M.settling_time(10.0**L, t, 200.0, 0.05) == expected
+    # a wider band settles earlier: t >= 50 ln 10 = 115.13
+    assert M.settling_time(10.0**L, t, 200.0, 0.10) == np.ceil(50 * np.log(10.0))
+    # increasing curves are handled by the absolute value
+    assert M.settling_time(10.0**(-13 - L), t, 200.0, 0.05) == expected
+
+
+def test_settling_time_reexit_and_never_settles():
+    t = np.arange(501.0)
+    L = _decay_curve(t)
+    L[250:261] = -11.0 + 0.2 * 9  # leaves the band during 250..260, back in at 261
+    assert M.settling_time(10.0**L, t, 200.0, 0.05) == 261.0
+    L2 = _decay_curve(t)
+    L2[-1] = -11.0 + 0.5  # outside the band at the very end: never settles
+    assert np.isnan(M.settling_time(10.0**L2, t, 200.0, 0.05))
+    L3 = _decay_curve(t)
+    A3 = 10.0**L3
+    A3[10] = 0.0  # log undefined
+    assert np.isnan(M.settling_time(A3, t, 200.0, 0.05))
+
+
+def test_settling_time_vectorized_matches_rows():
+    t = np.arange(501.0)
+    rows = np.stack([10.0**_decay_curve(t, tau=tau) for tau in (20.0, 50.0, 80.0)])
+    vec = M.settling_time(rows, t, 200.0, 0.05)
+    np.testing.assert_array_equal(vec, [M.settling_time(r, t, 200.0, 0.05) for r in rows])
+    np.testing.assert_array_equal(vec, np.ceil(np.array([20.0, 50.0, 80.0]) * np.log(20.0)))
+
+
+def test_final_window_and_mean():
+    t = np.arange(501.0)
+    mask = M.final_window(t, 200.0)
+    assert mask.sum() == 200 and mask[301] and not mask[300]
+    assert M.window_mean(t, t, 200.0) == pytest.approx(np.mean(np.arange(301, 501)))
+
+
+def test_bootstrap_replicates_equal_direct_resampling():
+    rng = np.random.default_rng(3)
+    e = rng.normal(size=(30, 6, 3))
+    reps = M.bootstrap_objective(e, n_boot=20, seed=11, chunk=7)
+    # reproduce the resample indices independently: same generator calls, chunk by chunk
+    g = np.random.default_rng(11)
+    direct = []
+    for b in (7, 7, 6):
+        for idx in g.integers(0, 30, size=(b, 30)):
+            direct.append(M.actual_objective(e[idx]))
+    np.testing.assert_allclose(reps, np.array(direct), rtol=1e-9)
+    # repeatable
+    np.testing.assert_array_equal(reps, M.bootstrap_objective(e, n_boot=20, seed=11, chunk=7))
+
+
+def test_bootstrap_interval_coverage():
+    """Percentile interval of the average objective covers E[A] about 95 % of the time."""
+    rng = np.random.default_rng(4)
+    N, K1, reps = 100, 8, 200
+    Sigma = np.diag([1.0, 0.5, 0.2])
+    t = np.arange(K1, dtype=float)
+    truth_value = np.linalg.det(Sigma) * (N - 2) * (N - 3) / (N - 1) ** 2  # E det(S)
+    chol = np.linalg.cholesky(Sigma)
+    hits = 0
+    for r in range(reps):
+        e = rng.normal(size=(N, K1, 3)) @ chol.T
+        br = M.bootstrap(e, t, window_s=4.0, n_boot=400, seed=r)
+        lo, hi = br.avg_objective_ci
+        hits += lo <= truth_value <= hi
+    coverage = hits / reps
+    assert 0.88 <= coverage <= 0.99, coverage
+
+
+def test_nees_matches_loop_and_consistent_filter_in_band():
+    rng = np.random.default_rng(5)
+    N, K1 = 100, 60
+    P = _spd(rng, (N, K1))
+    e = np.einsum("nkij,nkj->nki", np.linalg.cholesky(P), rng.normal(size=(N, K1, 3)))
+    q = M.nees(e, P)
+    n, k = 3, 7
+    assert q[n, k] == pytest.approx(e[n, k] @ np.linalg.inv(P[n, k]) @ e[n, k], rel=1e-10)
+    mean = q.mean(axis=0)
+    assert mean.mean() == pytest.approx(3.0, abs=0.15)
+    lo, hi = M.nees_band(N)
+    assert np.mean((mean >= lo) & (mean <= hi)) >= 0.85
+    # an overconfident filter (P four times too small) is far outside
+    assert np.all(M.nees(e, P / 4).mean(axis=0) > hi)
+
+
+def test_nees_band_against_monte_carlo():
+    lo, hi = M.nees_band(1)
+    np.testing.assert_allclose([lo, hi], stats.chi2.ppf([0.025, 0.975], 3))
+    rng = np.random.default_rng(6)
+    means = rng.chisquare(3, size=(200000, 10)).mean(axis=1)
+    lo, hi = M.nees_band(10)
+    assert np.mean(means < lo) == pytest.approx(0.025, abs=0.002)
+    assert np.mean(means > hi) == pytest.approx(0.025, abs=0.002)
+
+
+def test_nees_singular_covariance_is_nan_not_crash():
+    e = np.ones((2, 3))
+    P = np.stack([np.eye(3), np.zeros((3, 3))])
+    q = M.nees(e, P)
+    assert q[0] == pytest.approx(3.0) and np.isnan(q[1])
+
+
+def test_decision_time_ms():
+    d = np.arange(1, 101, dtype=float).reshape(4, 25) * 1e-3  # 1..100 ms
+    d[0, 0] = np.nan
+    med, p95 = M.decision_time_ms(d)
+    vals = np.arange(2, 101, dtype=float)
+    assert med == pytest.approx(np.percentile(vals, 50))
+    assert p95 == pytest.approx(np.percentile(vals, 95))
+
+
+def _synthetic_cell(rng, N=40, K1=101):
+    t = np.arange(K1, dtype=float)
+    scale = 1e-3 + np.exp(-t / 10.0)  # decaying error std
+    P = np.einsum("k,ij->kij", scale**2, np.eye(3))[None].repeat(N, 0)
+    e = rng.normal(size=(N, K1, 3)) * scale[None, :, None]
+    truth = np.zeros((N, K1, 3))
+    truth[..., 2] = np.pi - 1e-4  # errors straddle the heading seam
+    est = truth - e
+    est[..., 2] = M.wrap(est[..., 2])
+    return t, truth, est, P, e
+
+
+def test_summarize_values_and_missing_reasons():
+    rng = np.random.default_rng(7)
+    t, truth, est, P, e = _synthetic_cell(rng)
+    cm = M.summarize(t, truth, est, P, decision_time_s=np.full((40, 101), 2e-3),
+                     window_s=40.0, n_boot=200, seed=1)
+    s = cm.scalars
+    A = M.actual_objective(e)
+    np.testing.assert_allclose(cm.series["A"], A, rtol=1e-9)
+    assert s["avg_objective"] == pytest.approx(A[61:].mean(), rel=1e-9)
+    lo, hi = s["avg_objective_ci"]
+    assert lo < s["avg_objective"] < hi
+    assert s["avg_objective_theoretical"] == pytest.approx(1e-18, rel=1e-6)
+    assert s["decision_time_ms_median"] == pytest.approx(2.0)
+    assert s["avg_pcrlb"] is None and "avg_pcrlb" in cm.missing
+    assert 2.0 < s["nees_mean"] < 4.0
+    # too few runs and a window as long as the run: None with reasons, never NaN
+    cm2 = M.summarize(t, truth[:3], est[:3], P[:3], window_s=500.0, n_boot=10)
+    for key in ("avg_objective", "settling_time_s", "avg_objective_ci", "avg_objective_theoretical"):
+        assert cm2.scalars[key] is None and cm2.missing[key]
+    assert "4 complete runs" in cm2.missing["avg_objective"]
+    for v in cm2.scalars.values():
+        assert not (isinstance(v, float) and not np.isfinite(v))
