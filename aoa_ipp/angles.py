@@ -14,12 +14,16 @@ TWO_PI = 2.0 * np.pi
 def wrap(angle):
     """Wrap angles (any shape) to [-pi, pi).
 
-    ``(a + pi) mod 2pi - pi`` can round to exactly ``+pi`` for inputs a hair below
-    ``-pi`` (e.g. ``-pi - 1e-17``); those are mapped to ``-pi`` so the interval is
-    half-open as documented.
+    Computed as ``a - 2pi * rint(a / 2pi)``, then the endpoints fixed so the interval is
+    half-open (``+pi`` maps to ``-pi``). Angles already in [-pi, pi) come back unchanged,
+    bit for bit: the textbook ``(a + pi) mod 2pi - pi`` rounds through ``a + pi`` and so
+    loses up to ~4e-16 absolute even for small angles (``wrap(1e-12)`` was off by 9e-5
+    relative), which corrupts small wrapped residuals in the UKF.
     """
-    a = np.mod(np.asarray(angle, dtype=float) + np.pi, TWO_PI) - np.pi
-    return np.where(a >= np.pi, a - TWO_PI, a)
+    a = np.asarray(angle, dtype=float)
+    r = a - TWO_PI * np.rint(a / TWO_PI)
+    r = np.where(r >= np.pi, r - TWO_PI, r)
+    return np.where(r < -np.pi, r + TWO_PI, r)
 
 
 def circular_mean(angles, weights, axis: int = -1, reference=None):

@@ -139,29 +139,28 @@ def test_heading_at_seam_and_subset_heard(heading):
         assert_matches_oracle(LSLA(2, 5, objective, "leaf"), belief, MODEL, U.UKFParams(redraw=False))
 
 
-def _rotate(belief, alpha):
-    c, s = np.cos(alpha), np.sin(alpha)
-    R2 = np.array([[c, -s], [s, c]])
-    R3 = np.eye(3)
-    R3[:2, :2] = R2
-    mean = belief.mean.copy()
-    mean[:, :2] = mean[:, :2] @ R2.T
-    mean[:, 2] = U.wrap(mean[:, 2] + alpha)
-    return Belief(mean, R3 @ belief.cov @ R3.T, belief.beacons @ R2.T,
-                  belief.beacon_velocity @ R2.T, belief.heard)
+def _half_turn(belief):
+    """The scene rotated by exactly pi about the origin (positions negated, heading + pi)."""
+    D = np.diag([-1.0, -1.0, 1.0])
+    mean = belief.mean * [-1.0, -1.0, 1.0]
+    mean[:, 2] = U.wrap(mean[:, 2] + np.pi)
+    return Belief(mean, D @ belief.cov @ D, -belief.beacons, -belief.beacon_velocity, belief.heard)
 
 
-def test_rotation_invariance_across_heading_seam():
-    """Rotating the whole scene moves the heading across +-pi; the decision must not change."""
+def test_half_turn_invariance_across_heading_seam():
+    """Rotating the scene by pi moves headings near 0 to near +-pi, with sigma points on both
+    sides of the seam. Cholesky(D P D) = D L D, so the sigma points are the rotated ones
+    (pairs swapped): the decision must not change (a general rotation would change the UT)."""
     rng = np.random.default_rng(11)
-    belief = random_belief(rng, 3, heading=0.2)
-    belief.cov[:, 2, 2] = 0.05**2 + belief.cov[:, 2, 2]  # headings of the sigma points straddle the seam
-    planner = LSLA(3, 3)
-    ref, _ = planner.decide(None, belief, MODEL, UKF)
-    for alpha in (np.pi - 0.2, -np.pi - 0.2 + 1e-4):
-        rot, _ = planner.decide(None, _rotate(belief, alpha), MODEL, UKF)
-        np.testing.assert_array_equal(rot.branch, ref.branch)
-        np.testing.assert_allclose(rot.cost, ref.cost, rtol=1e-8)
+    for heading in (-0.01, 0.01, 0.0):
+        belief = random_belief(rng, 3, heading=heading)
+        belief.cov[:, 2, 2] += 0.05**2
+        for planner in (LSLA(3, 3), LSLA(2, 5, "predicted", "leaf")):
+            ref, _ = planner.decide(None, belief, MODEL, UKF)
+            rot, _ = planner.decide(None, _half_turn(belief), MODEL, UKF)
+            np.testing.assert_array_equal(rot.branch, ref.branch)
+            np.testing.assert_allclose(rot.cost, ref.cost, rtol=1e-9)
+            np.testing.assert_allclose(rot.plan, -ref.plan, rtol=1e-9, atol=1e-12)
 
 
 def _scene(mean, cov, beacons, heard=None):
