@@ -235,6 +235,21 @@ def bootstrap_objective(e, n_boot: int = DEFAULT_BOOTSTRAP, seed: int = DEFAULT_
     return out
 
 
+def jackknife_objective(e):
+    """Leave-one-run-out ``A_k``: (N, K+1, 3) -> (N, K+1), row i without run i.
+
+    From running sums: ``S_-i = (sum_n d_n d_n^T - d_i d_i^T - (N-1) m_-i m_-i^T) / (N-2)``,
+    ``m_-i = (sum_n d_n - d_i) / (N-1)``, with d the errors centred by their mean.
+    """
+    e = np.asarray(e, dtype=float)
+    n = e.shape[0]
+    d = e - e.mean(axis=0, keepdims=True)
+    outer = np.einsum("nki,nkj->nkij", d, d)
+    m = (d.sum(axis=0)[None] - d) / (n - 1)
+    S = (outer.sum(axis=0)[None] - outer - (n - 1) * m[..., :, None] * m[..., None, :]) / (n - 2)
+    return det3x3(S)
+
+
 def percentile_interval(replicates, level: float = 0.95):
     """Percentile bootstrap interval of finite replicates (R,) -> (lo, hi), NaNs ignored.
 
@@ -250,9 +265,36 @@ def percentile_interval(replicates, level: float = 0.95):
     return float(lo), float(hi)
 
 
+def bca_interval(replicates, estimate, jackknife, level: float = 0.95):
+    """Bias-corrected and accelerated bootstrap interval (Efron 1987) -> (lo, hi).
+
+    ``replicates`` (R,) bootstrap values, ``estimate`` the full-sample value, ``jackknife``
+    (N,) leave-one-out values (for the acceleration). The plain percentile interval of a
+    determinant of a sample covariance under-covers with N = 100 runs (about 87 % for a
+    nominal 95 % in tests/test_metrics.py); BCa brings it back to about 93 %. Falls back
+    to the percentile interval when the corrections are undefined.
+    """
+    r = np.asarray(replicates, dtype=float)
+    jk = np.asarray(jackknife, dtype=float)
+    if not (np.isfinite(r).all() and np.isfinite(jk).all() and np.isfinite(estimate)):
+        return percentile_interval(r, level)
+    p = np.mean(r < estimate) + 0.5 * np.mean(r == estimate)
+    d = jk.mean() - jk
+    denom = 6.0 * np.sum(d**2) ** 1.5
+    if not (0.0 < p < 1.0) or denom == 0:
+        return percentile_interval(r, level)
+    z0 = stats.norm.ppf(p)
+    a = np.sum(d**3) / denom
+    alpha = 1.0 - level
+    z = stats.norm.ppf([alpha / 2, 1 - alpha / 2])
+    q = stats.norm.cdf(z0 + (z0 + z) / (1 - a * (z0 + z)))
+    lo, hi = np.percentile(r, 100 * q)
+    return float(lo), float(hi)
+
+
 @dataclass
 class BootstrapResult:
-    """Bootstrap intervals of the average objective and the settling time (A_k based)."""
+    """Bootstrap intervals of the average objective (BCa) and the settling time (percentile)."""
 
     avg_objective_ci: tuple[float, float]
     settling_time_ci: tuple[float, float]
@@ -264,12 +306,19 @@ class BootstrapResult:
 def bootstrap(e, t, window_s: float, band: float = DEFAULT_BAND,
               n_boot: int = DEFAULT_BOOTSTRAP, seed: int = DEFAULT_SEED,
               level: float = 0.95) -> BootstrapResult:
-    """95 % percentile bootstrap intervals over runs for the average objective and the
-    settling time of ``A_k`` (each resample recomputes ``A_k`` from resampled runs)."""
+    """95 % bootstrap intervals over runs for the average objective and the settling time
+    of ``A_k``; each resample recomputes ``A_k`` from resampled runs.
+
+    The average objective gets a BCa interval (:func:`bca_interval`); the settling time, a
+    step function of the data whose jackknife is too coarse for the acceleration, the
+    percentile interval.
+    """
     reps = bootstrap_objective(e, n_boot=n_boot, seed=seed)
     avg = window_mean(reps, t, window_s)
+    est = window_mean(actual_objective(e), t, window_s)
+    jk = window_mean(jackknife_objective(e), t, window_s) if np.asarray(e).shape[0] > 2 else np.array([np.nan])
     st = settling_time(reps, t, window_s, band)
-    return BootstrapResult(percentile_interval(avg, level), percentile_interval(st, level),
+    return BootstrapResult(bca_interval(avg, est, jk, level), percentile_interval(st, level),
                            float(np.mean(~np.isfinite(st))), int(n_boot), int(seed))
 
 

@@ -187,24 +187,27 @@ def _send_scalars(rec, path, steps, t, values, color, name):
     return int(ok.sum())
 
 
-def _send_points(rec, path, steps, t, xy, **style):
+def _send_points(rec, path, steps, t, xy, color, radius):
     """One point per step from (K+1, 2), rows with a non-finite position dropped."""
     ok = np.isfinite(xy).all(-1)
     if ok.any():
+        n = int(ok.sum())
         rr.send_columns(path, indexes=_indexes(steps[ok], t[ok]),
-                        columns=rr.Points2D.columns(positions=xy[ok], **style), recording=rec)
+                        columns=rr.Points2D.columns(positions=xy[ok], colors=np.tile(color, (n, 1)),
+                                                    radii=np.full(n, radius)),
+                        recording=rec)
 
 
 def _send_strips(rec, path, steps, t, strips, counts, color, radius):
-    """Strips per step: ``strips`` is a flat list of (n_i, 2) arrays, ``counts[k]`` of them at k."""
+    """Strips per row: ``strips`` is a flat list of (n_i, 2) arrays, ``counts[r]`` of them in row
+    r. A row with count 0 is sent empty, so that the strips of an earlier step do not linger."""
     counts = np.asarray(counts, dtype=int)
     if counts.sum() == 0:
         return
-    keep = counts > 0
     rr.send_columns(
-        path, indexes=_indexes(steps[keep], t[keep]),
+        path, indexes=_indexes(steps, t),
         columns=rr.LineStrips2D.columns(strips=strips, colors=np.tile(color, (len(strips), 1)),
-                                        radii=np.full(len(strips), radius)).partition(counts[keep]),
+                                        radii=np.full(len(strips), radius)).partition(counts),
         recording=rec)
 
 
@@ -234,8 +237,7 @@ def log_run(run, rec: rr.RecordingStream, color, *, notes: list[str] | None = No
         if ok.sum() >= 2:
             rec.log(f"{base}/{who}/path", rr.LineStrips2D([xyz[ok, :2]], colors=col,
                                                           radii=0.3 * radius), static=True)
-        _send_points(rec, f"{base}/{who}/position", steps, t, xyz[:, :2],
-                     colors=np.tile(col, (n, 1)), radii=np.full(n, radius))
+        _send_points(rec, f"{base}/{who}/position", steps, t, xyz[:, :2], col, radius)
     ok = np.isfinite(truth).all(-1)
     if ok.any():
         vec = arrow * np.stack([np.cos(truth[ok, 2]), np.sin(truth[ok, 2])], axis=-1)
@@ -267,47 +269,37 @@ def log_run(run, rec: rr.RecordingStream, color, *, notes: list[str] | None = No
                                             ).partition(np.full(ok.sum(), nb)),
                 recording=rec)
 
-        # measured bearings (relative to heading, Eq. 6) as rays from the estimate
+        # measured bearings (relative to heading, Eq. 6) as rays from the estimate, each as
+        # long as the estimated distance to its beacon
         if "bearings" in a:
             z = np.asarray(a["bearings"], dtype=float)
-            strips, counts = [], np.zeros(n, dtype=int)
-            for k in range(n):
-                if not np.isfinite(est[k]).all():
-                    continue
-                for i in np.flatnonzero(np.isfinite(z[k]) & heard[k]):
-                    length = np.linalg.norm(bea[k, i] - est[k, :2])
-                    if not np.isfinite(length):
-                        continue
-                    ang = est[k, 2] + z[k, i]
-                    strips.append(np.stack([est[k, :2],
-                                            est[k, :2] + length * np.array([np.cos(ang),
-                                                                            np.sin(ang)])]))
-                    counts[k] += 1
-            _send_strips(rec, f"{base}/bearings", steps, t, strips, counts, _HEARD, 0.1 * radius)
+            start = np.broadcast_to(est[:, None, :2], bea.shape)
+            length = np.linalg.norm(bea - start, axis=-1)                        # (K+1, B)
+            ang = est[:, None, 2] + z
+            end = start + length[..., None] * np.stack([np.cos(ang), np.sin(ang)], axis=-1)
+            ray = np.stack([start, end], axis=-2)                                # (K+1, B, 2, 2)
+            mask = heard & np.isfinite(ray).all((-1, -2))
+            rows = np.isfinite(est).all(-1)
+            _send_strips(rec, f"{base}/bearings", steps[rows], t[rows], list(ray[rows][mask[rows]]),
+                         mask[rows].sum(1), _HEARD, 0.1 * radius)
 
-    # chosen branch of each decision: estimate -> plan waypoints
-    if "plan" in a and np.asarray(a["plan"]).size:
-        plan = np.asarray(a["plan"], dtype=float)
-        strips, counts, pts, pcounts = [], np.zeros(n, dtype=int), [], np.zeros(n, dtype=int)
-        for k in range(n):
-            wp = plan[k][np.isfinite(plan[k]).all(-1)]
-            if len(wp) == 0:
-                continue
-            pts.append(wp)
-            pcounts[k] = len(wp)
-            if np.isfinite(est[k, :2]).all():
-                strips.append(np.vstack([est[k, :2], wp]))
-                counts[k] = 1
-        _send_strips(rec, f"{base}/plan/branch", steps, t, strips, counts, color, 0.2 * radius)
-        if pcounts.sum():
-            keep = pcounts > 0
-            flat = np.vstack(pts)
+    # chosen branch of each decision: estimate -> plan waypoints (P per step)
+    plan = np.asarray(a.get("plan", np.zeros((n, 0, 2))), dtype=float)
+    if plan.ndim == 3 and plan.shape[1] > 0:
+        rows = np.isfinite(est).all(-1)
+        wp_ok = np.isfinite(plan[rows]).all(-1)                                  # (., P)
+        if wp_ok.any():
+            flat = plan[rows][wp_ok]
             rr.send_columns(
-                f"{base}/plan/waypoints", indexes=_indexes(steps[keep], t[keep]),
+                f"{base}/plan/waypoints", indexes=_indexes(steps[rows], t[rows]),
                 columns=rr.Points2D.columns(positions=flat, colors=np.tile(color, (len(flat), 1)),
                                             radii=np.full(len(flat), 0.5 * radius)
-                                            ).partition(pcounts[keep]),
+                                            ).partition(wp_ok.sum(1)),
                 recording=rec)
+        full = wp_ok.all(1)
+        branch = np.concatenate([est[rows][full, None, :2], plan[rows][full]], axis=1)
+        _send_strips(rec, f"{base}/plan/branch", steps[rows], t[rows], list(branch),
+                     full.astype(int), color, 0.2 * radius)
 
     # time series
     label = f"run {int(run.run_index)}"

@@ -14,16 +14,16 @@ TWO_PI = 2.0 * np.pi
 def wrap(angle):
     """Wrap angles (any shape) to [-pi, pi).
 
-    Computed as ``a - 2pi * rint(a / 2pi)``, then the endpoints fixed so the interval is
-    half-open (``+pi`` maps to ``-pi``). Angles already in [-pi, pi) come back unchanged,
-    bit for bit: the textbook ``(a + pi) mod 2pi - pi`` rounds through ``a + pi`` and so
-    loses up to ~4e-16 absolute even for small angles (``wrap(1e-12)`` was off by 9e-5
-    relative), which corrupts small wrapped residuals in the UKF.
+    ``fmod`` (exact) brings ``a`` into (-2pi, 2pi), one exact subtraction of ``2pi`` brings
+    it into [-pi, pi], and ``+pi`` maps to ``-pi`` so the interval is half-open. The result
+    is the exact remainder of ``a`` modulo the float ``2pi``; angles already in [-pi, pi)
+    come back unchanged (up to the sign of zero). The textbook ``(a + pi) mod 2pi - pi``
+    rounds through ``a + pi`` and so loses up to ~4e-16 absolute even for small angles
+    (``wrap(1e-12)`` was off by 9e-5 relative), corrupting small wrapped residuals.
     """
-    a = np.asarray(angle, dtype=float)
+    a = np.fmod(np.asarray(angle, dtype=float), TWO_PI)
     r = a - TWO_PI * np.rint(a / TWO_PI)
-    r = np.where(r >= np.pi, r - TWO_PI, r)
-    return np.where(r < -np.pi, r + TWO_PI, r)
+    return np.where(r >= np.pi, r - TWO_PI, r)
 
 
 def circular_mean(angles, weights, axis: int = -1, reference=None):

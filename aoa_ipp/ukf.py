@@ -203,20 +203,41 @@ def _innovation_terms(mean, cov, heard, beacons, model, ukf, points, check):
 
 
 def _solve(A, b):
-    """Batched ``A^-1 b``; elements whose A is singular come back as NaN, not an exception."""
-    try:
-        return np.linalg.solve(A, b)
-    except np.linalg.LinAlgError:
-        lead = np.broadcast_shapes(A.shape[:-2], b.shape[:-2])
-        A = np.broadcast_to(A, lead + A.shape[-2:])
-        b = np.broadcast_to(b, lead + b.shape[-2:])
-        out = np.full(lead + b.shape[-2:], np.nan)
-        for idx in np.ndindex(out.shape[:-2]):
-            try:
-                out[idx] = np.linalg.solve(A[idx], b[idx])
-            except np.linalg.LinAlgError:
-                pass
-        return out
+    """Batched ``A^-1 b`` for symmetric positive definite A (..., n, n), b (..., n, p).
+
+    An unrolled Cholesky factorization and two triangular substitutions over the short
+    axes, vectorized over the batch: far cheaper than one LAPACK call per tiny matrix, and
+    each element's result is independent of the rest of the batch. Elements whose A is not
+    positive definite come back as NaN instead of raising.
+    """
+    A = np.asarray(A, dtype=float)
+    b = np.asarray(b, dtype=float)
+    n = A.shape[-1]
+    if n == 0:
+        return np.zeros(np.broadcast_shapes(A.shape[:-2], b.shape[:-2]) + b.shape[-2:])
+    L = [[None] * n for _ in range(n)]
+    inv_diag = [None] * n
+    with np.errstate(invalid="ignore", divide="ignore"):
+        for j in range(n):
+            d = A[..., j, j] - sum(L[j][k] * L[j][k] for k in range(j)) if j else A[..., j, j]
+            inv_diag[j] = 1.0 / np.sqrt(np.where(d > 0, d, np.nan))
+            for i in range(j + 1, n):
+                off = A[..., i, j] - sum(L[i][k] * L[j][k] for k in range(j)) if j else A[..., i, j]
+                L[i][j] = off * inv_diag[j]
+            L[j][j] = 1.0 / inv_diag[j]
+        y = [None] * n
+        for i in range(n):  # L y = b
+            acc = b[..., i, :]
+            for k in range(i):
+                acc = acc - L[i][k][..., None] * y[k]
+            y[i] = acc * inv_diag[i][..., None]
+        x = [None] * n
+        for i in reversed(range(n)):  # L^T x = y
+            acc = y[i]
+            for k in range(i + 1, n):
+                acc = acc - L[k][i][..., None] * x[k]
+            x[i] = acc * inv_diag[i][..., None]
+    return np.stack(x, axis=-2)
 
 
 def covariance_update(mean, cov, heard, beacons, model: ModelParams, ukf: UKFParams,

@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import itertools
+import warnings
 
 import numpy as np
 import pytest
@@ -174,22 +175,23 @@ COV = np.array([[0.01, 0.002, 0.0005], [0.002, 0.02, -0.001], [0.0005, -0.001, 0
 
 
 def test_infeasible_children_never_chosen():
-    model = ModelParams(omega_max=1.0)  # wide turns so the beacon is near only some children
-    belief = _scene([0.0, 0.0, 0.0], COV, [[0.0, 0.11]])
+    model = ModelParams(omega_max=1.0)  # wide turns so the beacon is near only some nodes
+    free_model = ModelParams(omega_max=1.0, d_min=0.0)
+    belief = _scene([0.0, 0.0, 0.0], COV, [[0.06, 0.09]])
     for objective, branch, l in itertools.product(("posterior", "predicted", "trace"), ("all", "leaf"), (1, 2, 3)):
         planner = LSLA(l, 3, objective, branch)
         d = assert_matches_oracle(planner, belief, model, UKF)
-        # the unconstrained planner turns toward the beacon (it is informative) ...
-        free, _ = planner.decide(None, belief, ModelParams(omega_max=1.0, d_min=0.0), UKF)
-        if objective != "predicted":
-            assert free.omega[0] == model.omega_max
-        # ... the constrained one never enters the d_min disk
-        assert np.all(np.hypot(*(d.plan[0] - belief.beacons[0, 0]).T) >= model.d_min)
-        assert d.omega[0] != model.omega_max
+        clear = np.hypot(*(d.plan[0] - belief.beacons[0, 0]).T)
+        # without the constraint the best branch enters the d_min disk ...
+        free, _ = planner.decide(None, belief, free_model, UKF)
+        assert np.hypot(*(free.plan[0] - belief.beacons[0, 0]).T).min() < model.d_min
+        # ... with it, the chosen branch stays outside (and some branch is feasible here)
+        assert np.all(clear >= model.d_min)
+        assert not np.array_equal(d.branch, free.branch)
 
 
 def test_all_infeasible_steers_away():
-    belief = _scene([0.0, 0.0, 0.3], COV, [[0.02, 0.01], [0.5, 0.5]], heard=[[True, True]][0])
+    belief = _scene([0.0, 0.0, 0.3], COV, [[0.02, 0.01], [0.5, 0.5]], heard=[True, True])
     omegas = np.linspace(-MODEL.omega_max, MODEL.omega_max, 5)
     # direct computation: first-level waypoints and their distance to the nearest beacon
     way, obj = [], []
@@ -205,6 +207,29 @@ def test_all_infeasible_steers_away():
         assert d.omega[0] == omegas[k]
         np.testing.assert_allclose(d.cost[0], obj[k], rtol=1e-12)
         np.testing.assert_allclose(d.plan[0, 0], way[k], rtol=1e-12)
+
+
+@pytest.mark.parametrize("objective", ["posterior", "predicted", "trace"])
+def test_non_positive_definite_candidates_are_infeasible(objective):
+    """kappa = -2.5 makes the central weight -5: many candidate covariances lose positive
+    definiteness. They must be treated as infeasible (never chosen), not raise."""
+    ukf = U.UKFParams(kappa=-2.5)
+    belief = random_belief(np.random.default_rng(0), 4, spread=1.0)
+    belief.cov[:] *= 10.0
+    mp, Pp, pts = U.predict(belief.mean[:, None], belief.cov[:, None], np.linspace(-0.1, 0.1, 3),
+                            MODEL, ukf, check=False)
+    Pu = U.covariance_update(mp, Pp, belief.heard[:, None], belief.beacons[:, None], MODEL, ukf,
+                             points=pts, check=False)
+    pd = U.cholesky3(Pu)[1]
+    assert pd[1].sum() == 1 and pd[3].sum() == 0  # some and all first-level candidates broken
+    for l, branch in ((1, "all"), (2, "leaf"), (3, "all")):
+        with warnings.catch_warnings():
+            warnings.simplefilter("error")  # NaN candidates are expected: no RuntimeWarning
+            d = assert_matches_oracle(LSLA(l, 3, objective, branch), belief, MODEL, ukf)
+        assert np.all(np.isfinite(d.cost))
+        if l == 1 and objective != "predicted":  # run 1: its only valid turn rate (a leaf's
+            # posterior is not scored, hence not required, with objective=predicted)
+            assert d.omega[1] == np.linspace(-0.1, 0.1, 3)[np.argmax(pd[1])]
 
 
 def test_unheard_beacon_neither_constrains_nor_informs():

@@ -103,8 +103,16 @@ def test_bootstrap_replicates_equal_direct_resampling():
     np.testing.assert_array_equal(reps, M.bootstrap_objective(e, n_boot=20, seed=11, chunk=7))
 
 
+def test_jackknife_equals_leave_one_out_loop():
+    rng = np.random.default_rng(8)
+    e = rng.normal(size=(12, 4, 3)) + 5.0
+    loop = np.stack([M.actual_objective(np.delete(e, i, axis=0)) for i in range(12)])
+    np.testing.assert_allclose(M.jackknife_objective(e), loop, rtol=1e-9)
+
+
 def test_bootstrap_interval_coverage():
-    """Percentile interval of the average objective covers E[A] about 95 % of the time."""
+    """The BCa interval of the average objective covers E[A] about 95 % of the time
+    (the plain percentile interval covers about 87 % here; see bca_interval)."""
     rng = np.random.default_rng(4)
     N, K1, reps = 100, 8, 200
     Sigma = np.diag([1.0, 0.5, 0.2])

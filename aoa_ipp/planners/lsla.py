@@ -132,7 +132,7 @@ class LSLA(Planner):
                                                   points=points, check=False)
             scored = p_pred if predicted else p_upd
             node_obj = score(scored, self.objective)  # (N, P, m)
-            clearance = np.where(heard_nodes, distances(m_pred, bj), np.inf).min(axis=-1)
+            clearance = np.where(heard_nodes, distances(m_pred, bj), np.inf).min(axis=-1, initial=np.inf)
             node_ok = ~(clearance < model.d_min) & np.isfinite(node_obj)
             if j == l:
                 # A leaf whose scored covariance is not positive definite is infeasible. An

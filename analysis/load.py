@@ -1,0 +1,251 @@
+"""Loading a cell directory (run_0000.mcap ... + cell.json) into stacked arrays.
+
+Only complete runs of equal length are stacked (N, K+1, ...). Every file that is not
+stacked is reported by name with what is wrong and how many steps were lost, so every
+number the analysis prints can say how many runs it rests on.
+
+Reads files through :mod:`pipeline.logs` (``read_run``, ``LogError``, ``iter_run_files``);
+analysis never re-runs a simulation.
+"""
+from __future__ import annotations
+
+import json
+from collections import Counter
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+#: Arrays stacked per run (the Trajectory contract, without the leading run axis).
+STACKED = ("truth", "estimate", "covariance", "omega", "bearings", "heard", "beacons",
+           "objective", "decision_time_s", "plan")
+#: Config sections that must agree between a run file and its cell (the science).
+SCIENCE_KEYS = ("scenario", "planner", "estimator")
+
+
+class CellError(ValueError):
+    """A directory that cannot be analysed as a cell (message starts with its path)."""
+
+
+@dataclass
+class FileProblem:
+    """One run file that was not stacked: ``file`` name, ``problem``, ``steps_lost``
+    (None when unknown)."""
+
+    file: str
+    problem: str
+    steps_lost: int | None = None
+
+    def __str__(self):
+        lost = "" if self.steps_lost is None else f" ({self.steps_lost} steps lost)"
+        return f"{self.file}: {self.problem}{lost}"
+
+    def to_dict(self):
+        return {"file": self.file, "problem": self.problem, "steps_lost": self.steps_lost}
+
+
+@dataclass
+class Cell:
+    """Stacked complete runs of one cell.
+
+    path: the cell directory; config: the resolved experiment config (dict);
+    meta: cell.json (None if absent); run_index (N,) and seeds (N,) of the stacked runs;
+    t (K+1,); arrays: name -> (N, K+1, ...) (see STACKED); model: the first stacked run's
+    model metadata; problems: files not stacked; runs_expected: runs the cell was asked for;
+    failed_runs: {run index: message} of runs the pipeline recorded as failed.
+    """
+
+    path: Path
+    config: dict
+    meta: dict | None
+    run_index: np.ndarray
+    seeds: np.ndarray
+    t: np.ndarray
+    arrays: dict
+    model: dict
+    problems: list = field(default_factory=list)
+    runs_expected: int | None = None
+    failed_runs: dict = field(default_factory=dict)
+
+    @property
+    def n_runs(self) -> int:
+        return int(self.run_index.shape[0])
+
+    @property
+    def n_steps(self) -> int:
+        """K + 1, the number of logged time steps of the stacked runs."""
+        return int(self.t.shape[0])
+
+    @property
+    def name(self) -> str:
+        return self.path.name
+
+    def report(self) -> str:
+        """Human-readable account of what was loaded and what was left out."""
+        exp = "?" if self.runs_expected is None else str(self.runs_expected)
+        lines = [f"{self.path}: {self.n_runs} of {exp} runs stacked "
+                 f"({self.n_steps} steps each); every metric rests on {self.n_runs} runs"]
+        for p in self.problems:
+            lines.append(f"  skipped {p}")
+        for i, msg in sorted(self.failed_runs.items()):
+            lines.append(f"  run {i} failed in the pipeline: {msg}")
+        return "\n".join(lines)
+
+
+def is_cell_dir(path) -> bool:
+    """A directory with a cell.json or at least one run file."""
+    path = Path(path)
+    if not path.is_dir():
+        return False
+    if (path / "cell.json").is_file():
+        return True
+    return any(path.glob("run_*.mcap"))
+
+
+def find_cells(path) -> list[Path]:
+    """Cell directories at or under ``path`` (any depth), sorted; ``[path]`` if it is one."""
+    path = Path(path)
+    if is_cell_dir(path):
+        return [path]
+    found = set()
+    for marker in ("cell.json", "run_*.mcap"):
+        for f in path.rglob(marker):
+            if f.is_file():
+                found.add(f.parent)
+    return sorted(found)
+
+
+def _science(config: dict) -> dict:
+    return {k: config.get(k) for k in SCIENCE_KEYS if k in config}
+
+
+def expected_steps_from(config: dict) -> int | None:
+    """K + 1 from ``scenario.duration / scenario.T`` (None if the config lacks them)."""
+    sc = (config or {}).get("scenario") or {}
+    try:
+        return int(round(float(sc["duration"]) / float(sc.get("T", 1.0)))) + 1
+    except (KeyError, TypeError, ValueError, ZeroDivisionError):
+        return None
+
+
+def _run_files(path: Path) -> list[Path]:
+    try:
+        from pipeline.logs import iter_run_files
+        files = list(iter_run_files(path))
+    except ImportError:
+        files = sorted(path.glob("run_*.mcap"))
+    return [Path(f) for f in files]
+
+
+def load_cell(path) -> Cell:
+    """Read every run file of the cell at ``path`` and stack the complete ones.
+
+    Raises :class:`CellError` (message starting with the path) if the directory does not
+    exist, holds no run files, or no run can be stacked; per-file problems go to
+    ``Cell.problems``.
+    """
+    from pipeline.logs import LogError, read_run
+
+    path = Path(path)
+    if not path.exists():
+        raise CellError(f"{path}: no such file or directory")
+    if not path.is_dir():
+        raise CellError(f"{path}: not a directory")
+    meta = None
+    meta_file = path / "cell.json"
+    if meta_file.is_file():
+        try:
+            meta = json.loads(meta_file.read_text())
+        except (OSError, ValueError) as exc:
+            raise CellError(f"{meta_file}: unreadable cell.json ({exc})") from exc
+    config = (meta or {}).get("config") or {}
+    runs_expected = (meta or {}).get("runs", config.get("runs"))
+    failed_runs = {}
+    for key, st in ((meta or {}).get("runs_status") or {}).items():
+        if isinstance(st, dict) and st.get("status") == "failed":
+            failed_runs[int(key)] = st.get("error") or "failed (no message)"
+
+    files = _run_files(path)
+    if not files:
+        raise CellError(f"{path}: no run files (run_*.mcap)")
+    expected = expected_steps_from(config)
+    problems: list[FileProblem] = []
+    logs = []
+    for f in files:
+        try:
+            log = read_run(f)
+        except LogError as exc:
+            msg = str(exc)
+            prefix = str(f)
+            if msg.startswith(prefix):
+                msg = msg[len(prefix):].lstrip(": ")
+            problems.append(FileProblem(f.name, f"unreadable: {msg}", expected))
+            continue
+        except Exception as exc:  # a reader bug must not hide the other files
+            problems.append(FileProblem(f.name, f"unreadable: {type(exc).__name__}: {exc}", expected))
+            continue
+        logs.append(log)
+
+    if not config and logs:
+        config = logs[0].config or {}
+        if expected is None:
+            expected = expected_steps_from(config)
+    if runs_expected is None:
+        runs_expected = config.get("runs")
+
+    cell_science = _science(config) if config else None
+    complete = []
+    seen: dict[int, str] = {}
+    for log in logs:
+        name = Path(log.path).name
+        n_steps = int(log.n_steps)
+        exp = int(log.expected_steps) if getattr(log, "expected_steps", None) else expected
+        if cell_science is not None and log.config and _science(log.config) != cell_science:
+            diff = [k for k in SCIENCE_KEYS
+                    if (log.config or {}).get(k) != (cell_science or {}).get(k)]
+            problems.append(FileProblem(name, "foreign: its config differs from the cell's in "
+                                        + ", ".join(diff), None))
+            continue
+        if log.damage:
+            lost = None if exp is None else max(exp - n_steps, 0)
+            problems.append(FileProblem(name, f"damaged: {log.damage}; {n_steps} of "
+                                        f"{exp if exp is not None else '?'} steps readable", lost))
+            continue
+        if exp is not None and n_steps != exp:
+            problems.append(FileProblem(name, f"incomplete: {n_steps} of {exp} steps",
+                                        max(exp - n_steps, 0)))
+            continue
+        if int(log.run_index) in seen:
+            problems.append(FileProblem(name, f"duplicate run index {log.run_index} "
+                                        f"(also in {seen[int(log.run_index)]})", None))
+            continue
+        seen[int(log.run_index)] = name
+        complete.append(log)
+
+    if complete:
+        # stack runs of the most common length; report the rest
+        length, _ = Counter(int(l.n_steps) for l in complete).most_common(1)[0]
+        kept = []
+        for log in complete:
+            if int(log.n_steps) != length:
+                problems.append(FileProblem(Path(log.path).name,
+                                            f"length {log.n_steps} differs from the "
+                                            f"{length} steps of the other runs", None))
+            else:
+                kept.append(log)
+        complete = kept
+    if not complete:
+        detail = "; ".join(str(p) for p in problems) or "no readable runs"
+        raise CellError(f"{path}: no complete run to analyse ({detail})")
+
+    complete.sort(key=lambda l: int(l.run_index))
+    arrays = {}
+    for name in STACKED:
+        if all(name in l.arrays for l in complete):
+            arrays[name] = np.stack([np.asarray(l.arrays[name]) for l in complete])
+    t = np.asarray(complete[0].arrays["t"], dtype=float)
+    return Cell(path=path, config=config, meta=meta,
+                run_index=np.array([int(l.run_index) for l in complete]),
+                seeds=np.array([l.seed if l.seed is not None else -1 for l in complete]),
+                t=t, arrays=arrays, model=dict(complete[0].model or {}),
+                problems=problems, runs_expected=runs_expected, failed_runs=failed_runs)

@@ -1,0 +1,432 @@
+"""Planner 2: the rapidly-exploring information gathering tree (RIG-tree) baseline.
+
+Hollinger & Sukhatme, "Sampling-based robotic information gathering algorithms", IJRR 2014,
+Algorithm 1 (RIG-tree), adapted as a receding-horizon waypoint selector with the same
+objective and UKF as LSLA (SPEC "Planner 2"):
+
+1. Root = the filter's current estimate and covariance. For ``n_samples`` iterations: draw
+   ``x_samp`` uniformly in the box; ``x_feasible`` = Steer(nearest open node, x_samp, step);
+   for every open node within ``r_near`` of ``x_feasible`` (in index order) extend an edge
+   ``x_new`` = Steer(node, x_feasible, step) and propagate the node's belief along it; the
+   new node's cost is its path length; a new node that is dominated (another node within
+   ``prune_radius`` with cost <= and objective <=) is pruned; a node whose cost exceeds
+   ``budget`` is closed (kept as an end point, never extended).
+2. Best node = least objective among closed nodes (among all non-root nodes if none is
+   closed); the next waypoint is the root's child on the path to it.
+3. The vehicle turns toward the waypoint at most at omega_max and replans when the
+   waypoint is reached (within V*T) or after ``replan_every`` steps.
+
+Belief propagation along an edge (the adaptation). An edge is a whole number ``n`` of
+Eq. 1 steps of length V*T along the straight line from the parent: Steer rounds the
+distance to the nearest multiple of V*T (at most ``floor(step / (V T))`` steps; a target
+closer than V*T/2 gives no edge). So every propagation step is an exact step of the
+vehicle, no partial step is needed, and a node's cost is exactly ``n V T`` more than its
+parent's. At step ``s`` of an edge the mean is put on the edge, ``[p0 + s V T u, theta]``
+with ``theta`` the edge direction (the heading of the mean is *set* to the edge direction;
+its variance is not changed); then :func:`aoa_ipp.ukf.predict` with ``omega = 0`` and
+:func:`aoa_ipp.ukf.covariance_update` with R at the predicted mean and the beacons the
+vehicle hears now (``belief.heard``), which stay where they are now (as in LSLA). The
+node's covariance is the updated one. Node objective: :func:`aoa_ipp.objectives.score` of
+the node's updated covariance, or for ``objective="predicted"`` of the predicted
+covariance of the edge's last step. The proximity constraint (Eq. 16) is checked at every
+position of the edge, not only at its end: an edge passing closer than ``d_min`` to an
+active beacon gives no node; so does an edge whose covariance lost positive definiteness.
+
+Batching: all edges of one iteration, of all runs replanning at the same decision, are
+propagated together, one :func:`~aoa_ipp.ukf.predict` and one
+:func:`~aoa_ipp.ukf.covariance_update` call per propagation step; edges are sorted by their
+number of steps so the edges still active at step ``s`` are a prefix of the batch. The
+UKF functions are elementwise over the batch, and every run draws its samples from its own
+generator, so a run's tree and decision do not depend on the other runs (bit for bit).
+"""
+from __future__ import annotations
+
+import numbers
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .. import ukf as ukf_mod
+from ..angles import wrap
+from ..model import ModelParams
+from ..objectives import OBJECTIVES, score
+from ..ukf import UKFParams
+from .base import Belief, Decision, Planner
+
+
+def _check_int(name: str, value, minimum: int) -> int:
+    if isinstance(value, (bool, np.bool_)) or not isinstance(value, numbers.Integral):
+        raise ValueError(f"RIGTree.{name} must be an integer >= {minimum}, got {value!r}")
+    if value < minimum:
+        raise ValueError(f"RIGTree.{name} must be >= {minimum}, got {value!r}")
+    return int(value)
+
+
+def _check_float(name: str, value, minimum: float, strict: bool) -> float:
+    if isinstance(value, (bool, np.bool_)) or not isinstance(value, numbers.Real):
+        raise ValueError(f"RIGTree.{name} must be a real number, got {value!r}")
+    value = float(value)
+    ok = np.isfinite(value) and (value > minimum if strict else value >= minimum)
+    if not ok:
+        op = ">" if strict else ">="
+        raise ValueError(f"RIGTree.{name} must be finite and {op} {minimum}, got {value!r}")
+    return value
+
+
+@dataclass
+class RIGTreeNodes:
+    """The tree one run built at one replan (M nodes; node 0 is the root).
+
+    position (M, 2) km; heading (M,) rad (the root's is the estimate's, the others' the
+    direction of the edge into them); cov (M, 3, 3) the node's (updated) covariance;
+    cost (M,) path length from the root, km; objective (M,) the node's objective;
+    parent (M,) int, -1 for the root; closed (M,) bool (cost > budget); best: index of the
+    best node; waypoint_node: index of the root's child on the path to it (-1 if the tree
+    has no node but the root).
+    """
+
+    position: np.ndarray
+    heading: np.ndarray
+    cov: np.ndarray
+    cost: np.ndarray
+    objective: np.ndarray
+    parent: np.ndarray
+    closed: np.ndarray
+    best: int = 0
+    waypoint_node: int = -1
+
+    @property
+    def size(self) -> int:
+        return int(self.cost.shape[0])
+
+
+@dataclass
+class RIGState:
+    """Per-batch state of :class:`RIGTree` for N runs.
+
+    rngs : list of N generators (advanced in place by each replan: n_samples x 2 uniforms);
+    waypoint (N, 2) current waypoints, NaN before the first plan; steps_since_replan (N,)
+    int; best_cost (N,) objective of the best node of the current plan; trees: list of N
+    :class:`RIGTreeNodes` (the last tree each run built, None before the first).
+    """
+
+    rngs: list
+    waypoint: np.ndarray
+    steps_since_replan: np.ndarray
+    best_cost: np.ndarray
+    trees: list = field(default_factory=list)
+
+
+class _GrowingTree:
+    """Append-only node arrays of one run's tree, with capacity doubling."""
+
+    def __init__(self, mean, cov, objective, capacity: int = 64):
+        self.n = 0
+        self.position = np.empty((capacity, 2))
+        self.heading = np.empty(capacity)
+        self.cov = np.empty((capacity, 3, 3))
+        self.cost = np.empty(capacity)
+        self.objective = np.empty(capacity)
+        self.parent = np.empty(capacity, dtype=np.int64)
+        self.closed = np.empty(capacity, dtype=bool)
+        self.append(mean[:2], mean[2], cov, 0.0, objective, -1, False)
+
+    def _grow(self):
+        cap = 2 * self.cost.shape[0]
+        for name in ("position", "heading", "cov", "cost", "objective", "parent", "closed"):
+            old = getattr(self, name)
+            new = np.empty((cap,) + old.shape[1:], dtype=old.dtype)
+            new[: self.n] = old[: self.n]
+            setattr(self, name, new)
+
+    def append(self, position, heading, cov, cost, objective, parent, closed):
+        if self.n == self.cost.shape[0]:
+            self._grow()
+        i = self.n
+        self.position[i] = position
+        self.heading[i] = heading
+        self.cov[i] = cov
+        self.cost[i] = cost
+        self.objective[i] = objective
+        self.parent[i] = parent
+        self.closed[i] = closed
+        self.n += 1
+
+    def freeze(self) -> RIGTreeNodes:
+        n = self.n
+        return RIGTreeNodes(self.position[:n].copy(), self.heading[:n].copy(), self.cov[:n].copy(),
+                            self.cost[:n].copy(), self.objective[:n].copy(),
+                            self.parent[:n].copy(), self.closed[:n].copy())
+
+
+def best_node(tree: RIGTreeNodes) -> int:
+    """Index of the best node: least objective among closed nodes, else among non-root nodes.
+
+    Returns 0 (the root) when the tree holds nothing else. Ties go to the lowest index.
+    """
+    if tree.size <= 1:
+        return 0
+    candidates = np.flatnonzero(tree.closed)
+    if candidates.size == 0:
+        candidates = np.arange(1, tree.size)
+    return int(candidates[np.argmin(tree.objective[candidates])])
+
+
+def root_child_on_path(tree: RIGTreeNodes, node: int) -> int:
+    """The ancestor of ``node`` whose parent is the root (-1 if ``node`` is the root)."""
+    if node == 0:
+        return -1
+    while tree.parent[node] != 0:
+        node = int(tree.parent[node])
+    return node
+
+
+def propagate_edges(start, direction, n_steps, cov, beacons, heard, model: ModelParams,
+                    ukf: UKFParams, objective: str):
+    """Propagate beliefs along E straight edges of ``n_steps`` Eq. 1 steps each (batched).
+
+    Shapes: start (E, 2) the parents' positions, direction (E,) edge headings, n_steps (E,)
+    int >= 1, cov (E, 3, 3) the parents' covariances, beacons (E, B, 2), heard (E, B).
+    At step s the mean is ``[start + s V T u, direction]``; predict with omega = 0, then the
+    covariance-only update (R at the predicted mean). Returns ``(cov (E, 3, 3), objective
+    (E,), feasible (E,))``: the end covariance, its objective (``predicted``: the last
+    predicted covariance) and whether every position of the edge keeps ``d_min`` from the
+    heard beacons and the covariance stayed positive definite (objective finite).
+    """
+    E = start.shape[0]
+    VT = model.V * model.T
+    order = np.argsort(-n_steps, kind="stable")  # longest first: active edges are a prefix
+    start, direction, n_steps = start[order], direction[order], n_steps[order]
+    P = np.array(cov[order], dtype=float)
+    beacons, heard = beacons[order], heard[order]
+    u = np.stack([np.cos(direction), np.sin(direction)], axis=-1)
+    feasible = np.ones(E, dtype=bool)
+    P_pred_last = np.empty_like(P)
+    mean = np.empty((E, 3))
+    mean[:, 2] = direction
+    d_min2 = model.d_min**2
+    n_max = int(n_steps.max()) if E else 0
+    for s in range(n_max):
+        k = int(np.count_nonzero(n_steps > s))
+        mean[:k, :2] = start[:k] + (s * VT) * u[:k]
+        m1, Pp, pts = ukf_mod.predict(mean[:k], P[:k], np.zeros(k), model, ukf, check=False)
+        P[:k] = ukf_mod.covariance_update(m1, Pp, heard[:k], beacons[:k], model, ukf,
+                                          points=pts, check=False)
+        ending = n_steps[:k] == s + 1
+        P_pred_last[:k][ending] = Pp[ending]
+        pos = start[:k] + ((s + 1) * VT) * u[:k]
+        off = beacons[:k] - pos[:, None, :]
+        close = heard[:k] & ((off[..., 0] ** 2 + off[..., 1] ** 2) < d_min2)
+        feasible[:k] &= ~close.any(axis=-1)
+    obj = score(P_pred_last if objective == "predicted" else P, objective)
+    feasible &= np.isfinite(obj)
+    inverse = np.empty(E, dtype=np.int64)
+    inverse[order] = np.arange(E)
+    return P[inverse], obj[inverse], feasible[inverse]
+
+
+class RIGTree(Planner):
+    """RIG-tree receding-horizon waypoint planner (SPEC "Planner 2"; Hollinger & Sukhatme 2014).
+
+    Parameters
+    ----------
+    n_samples : sampled waypoints (RIG iterations) per replan, >= 1 (the paper: up to 81).
+    r_near : near radius, km, > 0 (the paper: 4 and 10).
+    step : Steer's maximum edge length, km, >= V*T (checked when the model is known).
+    budget : path-length budget of the tree, km, > 0; nodes beyond it are closed.
+    prune_radius : co-location radius of the pruning test, km, >= 0.
+    replan_every : replan after this many decisions at the latest, >= 1.
+    objective : one of :data:`aoa_ipp.objectives.OBJECTIVES` (scored at the nodes).
+    bounds : ``(xmin, xmax, ymin, ymax)`` of the box samples are drawn in, km.
+
+    Defaults (the paper does not give them; V = 0.030 km/s, T = 1 s, omega_max = 0.1 rad/s,
+    so the minimum turn radius is V / omega_max = 0.3 km and a U-turn takes ~31 s / ~0.94 km):
+
+    - ``step = 1.0`` km (33 steps, 33 s of flight): about three turn radii, so the
+      straight edges of the tree are paths the vehicle can actually follow after turning
+      onto them, while 10-20 km boxes still take 10-20 edges to cross; belief propagation
+      costs one UKF predict + update per 0.03 km, so a longer step makes every edge dearer.
+    - ``budget = 3.0`` km (100 s of flight, three edges deep): far beyond LSLA's look-ahead
+      (l V T = 0.09 km for l = 3) so RIG sees how the bearing geometry changes over km, yet
+      short enough that the tree stays tractable (its size grows roughly like
+      n_samples^(budget/step)) and that mobile beacons (0.05 km/s), which the tree holds
+      still, have not moved too far by the horizon.
+    - ``prune_radius = 0.25`` km (a quarter of a step, under one turn radius): nodes that
+      close together are the same waypoint for a vehicle that cannot turn tighter than
+      0.3 km, so keeping the Pareto-better one loses nothing; a smaller radius barely prunes.
+    - ``replan_every = 30`` decisions (30 s, 0.9 km): a little under the time to fly one full
+      step, so the plan is refreshed at least once per edge even if the waypoint is never
+      reached within V*T (a waypoint inside the turning circle makes the vehicle orbit it)
+      and before the tree's still-beacon assumption has gone stale.
+    """
+
+    name = "rig"
+    plan_points = 1
+
+    def __init__(self, n_samples: int = 81, r_near: float = 10.0, step: float = 1.0,
+                 budget: float = 3.0, prune_radius: float = 0.25, replan_every: int = 30,
+                 objective: str = "posterior", bounds=(-10.0, 10.0, -10.0, 10.0)):
+        self.n_samples = _check_int("n_samples", n_samples, 1)
+        self.r_near = _check_float("r_near", r_near, 0.0, strict=True)
+        self.step = _check_float("step", step, 0.0, strict=True)
+        self.budget = _check_float("budget", budget, 0.0, strict=True)
+        self.prune_radius = _check_float("prune_radius", prune_radius, 0.0, strict=False)
+        self.replan_every = _check_int("replan_every", replan_every, 1)
+        if objective not in OBJECTIVES:
+            raise ValueError(f"RIGTree.objective must be one of {OBJECTIVES}, got {objective!r}")
+        self.objective = objective
+        try:
+            b = tuple(float(v) for v in bounds)
+        except (TypeError, ValueError):
+            raise ValueError(f"RIGTree.bounds must be (xmin, xmax, ymin, ymax), got {bounds!r}") from None
+        if len(b) != 4 or not all(np.isfinite(b)) or not (b[0] < b[1] and b[2] < b[3]):
+            raise ValueError("RIGTree.bounds must be 4 finite numbers (xmin, xmax, ymin, ymax) "
+                             f"with xmin < xmax and ymin < ymax, got {bounds!r}")
+        self.bounds = b
+
+    def params(self) -> dict:
+        return {"n_samples": self.n_samples, "r_near": self.r_near, "step": self.step,
+                "budget": self.budget, "prune_radius": self.prune_radius,
+                "replan_every": self.replan_every, "objective": self.objective,
+                "bounds": list(self.bounds)}
+
+    def _max_steps(self, model: ModelParams) -> int:
+        n = int(np.floor(self.step / (model.V * model.T) + 1e-9))
+        if n < 1:
+            raise ValueError(f"RIGTree.step = {self.step} km is shorter than one step of travel "
+                             f"V*T = {model.V * model.T} km")
+        return n
+
+    def init_state(self, rngs, model: ModelParams) -> RIGState:
+        self._max_steps(model)
+        n = len(rngs)
+        return RIGState(rngs=list(rngs), waypoint=np.full((n, 2), np.nan),
+                        steps_since_replan=np.zeros(n, dtype=np.int64),
+                        best_cost=np.full(n, np.nan), trees=[None] * n)
+
+    # ---- planning -------------------------------------------------------------------
+    def build_trees(self, means, covs, beacons, heard, rngs, model: ModelParams, ukf: UKFParams):
+        """Grow one RIG-tree per run, all runs in lockstep (step 1 of the algorithm).
+
+        Shapes: means (R, 3), covs (R, 3, 3), beacons (R, B, 2), heard (R, B); rngs a list
+        of R generators (each draws ``n_samples x 2`` uniforms). Returns R :class:`RIGTreeNodes`
+        with ``best`` and ``waypoint_node`` filled in.
+        """
+        R = means.shape[0]
+        VT = model.V * model.T
+        n_max = self._max_steps(model)
+        xmin, xmax, ymin, ymax = self.bounds
+        lo, hi = np.array([xmin, ymin]), np.array([xmax, ymax])
+        samples = [lo + (hi - lo) * rng.uniform(size=(self.n_samples, 2)) for rng in rngs]
+        root_obj = score(covs, self.objective)
+        trees = [_GrowingTree(means[r], covs[r], root_obj[r]) for r in range(R)]
+        for j in range(self.n_samples):
+            # Gather the edges of every run for this iteration.
+            e_run, e_parent, e_dir, e_n = [], [], [], []
+            for r, tree in enumerate(trees):
+                pos = tree.position[: tree.n]
+                open_ = np.flatnonzero(~tree.closed[: tree.n])
+                d = samples[r][j] - pos[open_]
+                dist = np.sqrt(d[:, 0] ** 2 + d[:, 1] ** 2)
+                i = int(np.argmin(dist))
+                nearest = pos[open_[i]]
+                x_feas = nearest + d[i] * (min(1.0, self.step / dist[i]) if dist[i] > 0 else 0.0)
+                d = x_feas - pos[open_]
+                dist = np.sqrt(d[:, 0] ** 2 + d[:, 1] ** 2)
+                steps = np.minimum(np.rint(dist / VT), n_max).astype(np.int64)
+                sel = (dist <= self.r_near) & (steps >= 1)
+                if not sel.any():
+                    continue
+                e_run.append(np.full(int(sel.sum()), r))
+                e_parent.append(open_[sel])
+                e_dir.append(np.arctan2(d[sel, 1], d[sel, 0]))
+                e_n.append(steps[sel])
+            if not e_run:
+                continue
+            e_run = np.concatenate(e_run)
+            e_parent = np.concatenate(e_parent)
+            e_dir = np.concatenate(e_dir)
+            e_n = np.concatenate(e_n)
+            start = np.stack([trees[r].position[p] for r, p in zip(e_run, e_parent)])
+            cov0 = np.stack([trees[r].cov[p] for r, p in zip(e_run, e_parent)])
+            cov1, obj, feasible = propagate_edges(start, e_dir, e_n, cov0, beacons[e_run],
+                                                  heard[e_run], model, ukf, self.objective)
+            length = e_n * VT
+            end = start + length[:, None] * np.stack([np.cos(e_dir), np.sin(e_dir)], axis=-1)
+            # Add run by run, in near-node order, pruning against the tree as it grows
+            # (Hollinger's sequential loop; propagation did not depend on the other new nodes).
+            for r in np.unique(e_run):
+                tree = trees[r]
+                for e in np.flatnonzero((e_run == r) & feasible):
+                    cost = tree.cost[e_parent[e]] + length[e]
+                    n = tree.n
+                    d = tree.position[:n] - end[e]
+                    near = (d[:, 0] ** 2 + d[:, 1] ** 2) <= self.prune_radius**2
+                    if np.any(near & (tree.cost[:n] <= cost) & (tree.objective[:n] <= obj[e])):
+                        continue
+                    tree.append(end[e], e_dir[e], cov1[e], cost, obj[e], e_parent[e],
+                                cost > self.budget)
+        out = []
+        for tree in trees:
+            t = tree.freeze()
+            t.best = best_node(t)
+            t.waypoint_node = root_child_on_path(t, t.best)
+            out.append(t)
+        return out
+
+    def _fallback_waypoint(self, mean, beacons, heard):
+        """Waypoint when the tree has no node but the root: one step away from the nearest
+        heard beacon (straight ahead if none is heard)."""
+        if heard.any():
+            off = mean[:2] - beacons[heard]
+            i = int(np.argmin((off**2).sum(axis=-1)))
+            direction = np.arctan2(off[i, 1], off[i, 0])
+        else:
+            direction = mean[2]
+        return mean[:2] + self.step * np.array([np.cos(direction), np.sin(direction)])
+
+    def _decide(self, state: RIGState, belief: Belief, model: ModelParams, ukf: UKFParams):
+        mean = np.asarray(belief.mean, dtype=float)
+        N = mean.shape[0]
+        if state is None or len(state.rngs) != N:
+            raise ValueError("RIGTree.decide needs the state from init_state for the same N runs")
+        VT = model.V * model.T
+        waypoint = state.waypoint.copy()
+        steps = state.steps_since_replan.copy()
+        best_cost = state.best_cost.copy()
+        trees = list(state.trees)
+        with np.errstate(invalid="ignore"):
+            reached = np.hypot(*(waypoint - mean[:, :2]).T) <= VT
+        replan = np.isnan(waypoint).any(axis=1) | reached | (steps >= self.replan_every)
+        idx = np.flatnonzero(replan)
+        if idx.size:
+            cov = np.asarray(belief.cov, dtype=float)
+            beacons = np.asarray(belief.beacons, dtype=float)
+            heard = np.asarray(belief.heard, dtype=bool)
+            new = self.build_trees(mean[idx], cov[idx], beacons[idx], heard[idx],
+                                   [state.rngs[i] for i in idx], model, ukf)
+            for i, tree in zip(idx, new):
+                trees[i] = tree
+                if tree.waypoint_node >= 0:
+                    waypoint[i] = tree.position[tree.waypoint_node]
+                    best_cost[i] = tree.objective[tree.best]
+                else:
+                    waypoint[i] = self._fallback_waypoint(mean[i], beacons[i], heard[i])
+                    best_cost[i] = tree.objective[0]
+                steps[i] = 0
+        omega = turn_toward(mean, waypoint, model)
+        steps += 1
+        decision = Decision(omega=omega, cost=best_cost.copy(), branch=omega[:, None],
+                            plan=waypoint[:, None, :].copy())
+        return decision, RIGState(state.rngs, waypoint, steps, best_cost, trees)
+
+
+def turn_toward(mean, waypoint, model: ModelParams):
+    """Turn rate toward the waypoint, saturated at omega_max (SPEC "Planner 2", step 3).
+
+    ``omega = clip(wrap(atan2(wy - y, wx - x) - phi) / T, -omega_max, omega_max)``;
+    mean (N, 3), waypoint (N, 2) -> (N,).
+    """
+    d = waypoint - mean[:, :2]
+    err = wrap(np.arctan2(d[:, 1], d[:, 0]) - mean[:, 2])
+    return np.clip(err / model.T, -model.omega_max, model.omega_max)

@@ -1,0 +1,271 @@
+"""Tests of the Rerun export (analysis/rerun_view.py): the saved .rrd is read back with
+``rerun.chunk.RrdReader`` and its entities, row counts and values are checked against
+numbers computed here from the input arrays. No viewer is ever spawned."""
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+import types
+from collections import defaultdict
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+os.environ["RERUN_ANALYTICS"] = "0"
+
+import rerun as rr  # noqa: E402
+from rerun.chunk import RrdReader  # noqa: E402
+
+from analysis import rerun_view as rv  # noqa: E402
+from aoa_ipp.model import ModelParams, kinematics  # noqa: E402
+
+K, B, P = 30, 3, 3
+ROOT = Path(__file__).resolve().parents[1]
+
+# a malformed column must fail the test, not become a warning and a missing entity
+rr.set_strict_mode(True)
+
+
+def synthetic_run(run_index=3, seed=0, K=K, B=B, P=P, fail_at=None):
+    """A RunLog-like run: a true path from Eq. 1, an estimate and covariances that need not
+    be a filter's (the export does not care), headings straddling +-pi at some steps."""
+    rng = np.random.default_rng(seed)
+    p = ModelParams()
+    omega = rng.uniform(-p.omega_max, p.omega_max, K + 1)
+    truth = np.zeros((K + 1, 3))
+    truth[0] = [0.0, 0.0, np.pi - 0.01]
+    for k in range(K):
+        truth[k + 1] = kinematics(truth[k], omega[k], p)
+    a = rng.normal(size=(K + 1, 3, 3)) * 0.2
+    cov = a @ np.swapaxes(a, -1, -2) + 1e-3 * np.eye(3)
+    est = truth + rng.normal(size=(K + 1, 3)) * 0.1
+    est[:, 2] = np.mod(est[:, 2] + np.pi, 2 * np.pi) - np.pi   # some estimates wrap to ~ -pi
+    beacons = rng.uniform(-10, 10, (1, B, 2)) + 0.05 * np.arange(K + 1)[:, None, None]
+    heard = rng.random((K + 1, B)) > 0.3
+    heard[0] = False
+    bearings = np.where(heard, rng.uniform(-np.pi, np.pi, (K + 1, B)), np.nan)
+    arrays = dict(t=np.arange(K + 1) * p.T, truth=truth, estimate=est, covariance=cov,
+                  omega=omega, bearings=bearings, heard=heard, beacons=beacons,
+                  objective=np.linalg.det(cov), decision_time_s=rng.uniform(0, 1e-3, K + 1),
+                  plan=rng.normal(size=(K + 1, P, 2)))
+    if fail_at is not None:
+        for name in ("truth", "estimate", "covariance", "objective", "plan"):
+            arrays[name][fail_at + 1:] = np.nan
+    model = {f: getattr(p, f) for f in ("V", "T", "omega_max", "q", "sigma2", "sigma2_min",
+                                        "d_min")}
+    config = {"scenario": {"P0": [2.25, 2.25, 0.0076], "T": p.T, "V": p.V}}
+    return types.SimpleNamespace(path=None, run_index=run_index, seed=0, config=config,
+                                 model=model, arrays=arrays, damage=None)
+
+
+def record(runs, path):
+    rec = rr.RecordingStream("aoa_ipp_test", make_default=False)
+    rec.save(path, default_blueprint=rv.make_blueprint())
+    notes = rv.log_runs(runs, rec)
+    rec.flush()
+    rec.disconnect()
+    return notes
+
+
+def read_back(path):
+    """entity path -> {"chunks": n temporal chunks, "rows": [...], "static": [...]}, where a
+    row is a dict of its columns (python values)."""
+    out = defaultdict(lambda: {"chunks": 0, "rows": [], "static": []})
+    for chunk in RrdReader(path).stream():
+        batch = chunk.to_record_batch()
+        cols = {name: batch.column(name).to_pylist() for name in batch.schema.names
+                if name != "rerun.controls.RowId"}
+        rows = [dict(zip(cols, values)) for values in zip(*cols.values())]
+        entry = out[chunk.entity_path]
+        if chunk.is_static:
+            entry["static"].extend(rows)
+        else:
+            entry["chunks"] += 1
+            entry["rows"].extend(rows)
+    for entry in out.values():
+        entry["rows"].sort(key=lambda r: r["step"])
+    return out
+
+
+def series(data, path):
+    rows = data[path]["rows"]
+    return (np.array([r["step"] for r in rows]),
+            np.array([r["Scalars:scalars"][0] for r in rows]))
+
+
+# ------------------------------------------------------------------------------------------
+
+def test_ellipse_points_lie_at_one_sigma():
+    rng = np.random.default_rng(1)
+    a = rng.normal(size=(5, 2, 2))
+    cov = a @ np.swapaxes(a, -1, -2) + 0.01 * np.eye(2)
+    mean = rng.normal(size=(5, 2)) * 10
+    ring = rv.covariance_ellipse(mean, cov, n_points=64)
+    assert ring.shape == (5, 65, 2)
+    np.testing.assert_allclose(ring[:, 0], ring[:, -1])
+    d = ring - mean[:, None]
+    maha = np.einsum("rni,rij,rnj->rn", d, np.linalg.inv(cov), d)
+    np.testing.assert_allclose(maha, 1.0, rtol=1e-12)
+    # point 0 on the major axis, point 16 (t = pi/2) on the minor axis
+    lam = np.linalg.eigvalsh(cov)
+    np.testing.assert_allclose(np.linalg.norm(d[:, 0], axis=-1), np.sqrt(lam[:, 1]), rtol=1e-12)
+    np.testing.assert_allclose(np.linalg.norm(d[:, 16], axis=-1), np.sqrt(lam[:, 0]), rtol=1e-12)
+    two = rv.covariance_ellipse(mean, cov, n_sigma=2.0) - mean[:, None]
+    np.testing.assert_allclose(two, 2 * d, atol=1e-12)
+
+
+def test_nees_matches_loop_with_wrapped_heading():
+    run = synthetic_run()
+    a = run.arrays
+    got = rv.nees(a["truth"], a["estimate"], a["covariance"])
+    for k in range(K + 1):
+        e = a["truth"][k] - a["estimate"][k]
+        while e[2] >= np.pi:
+            e[2] -= 2 * np.pi
+        while e[2] < -np.pi:
+            e[2] += 2 * np.pi
+        assert abs(e[2]) < 1.0   # the raw difference wrapped across +-pi at some steps
+        assert got[k] == pytest.approx(e @ np.linalg.inv(a["covariance"][k]) @ e, rel=1e-10)
+    assert np.isnan(rv.nees(a["truth"][:1], a["estimate"][:1], np.full((1, 3, 3), np.nan)))[0]
+
+
+def test_recording_content_of_one_run(tmp_path):
+    run = synthetic_run(run_index=3)
+    a = run.arrays
+    path = tmp_path / "one.rrd"
+    notes = record([run], path)
+    data = read_back(path)
+    base = "/map/run_0003"
+    for entity in ("beacons", "truth/position", "truth/heading", "estimate/position",
+                   "estimate/ellipse", "bearings", "plan/branch", "plan/waypoints"):
+        assert len(data[f"{base}/{entity}"]["rows"]) == K + 1, entity
+    # bulk data went through send_columns: one temporal chunk per entity
+    assert data[f"{base}/estimate/ellipse"]["chunks"] == 1
+    assert data["/series/log10_det/run_0003/det_P"]["chunks"] == 1
+
+    # timelines: step sequence and time as a duration
+    rows = data[f"{base}/beacons"]["rows"]
+    assert [r["step"] for r in rows] == list(range(K + 1))
+    assert [r["time"].total_seconds() for r in rows] == pytest.approx(a["t"])
+
+    # B beacons per step at the logged positions (float32), coloured by heard
+    for k, r in enumerate(rows):
+        np.testing.assert_allclose(np.array(r["Points2D:positions"]), a["beacons"][k], rtol=1e-6)
+        colours = np.array(r["Points2D:colors"], dtype=np.uint32)
+        expect = [0x28C850FF if h else 0x969696FF for h in a["heard"][k]]
+        assert colours.tolist() == expect
+
+    # the ellipse: 65 points, at Mahalanobis distance 1 from the estimate under P_xy
+    for k, r in enumerate(data[f"{base}/estimate/ellipse"]["rows"]):
+        (strip,) = r["LineStrips2D:strips"]
+        strip = np.array(strip, dtype=float)
+        assert strip.shape == (rv.ELLIPSE_POINTS + 1, 2)
+        d = strip - a["estimate"][k, :2]
+        maha = np.einsum("ni,ij,nj->n", d, np.linalg.inv(a["covariance"][k, :2, :2]), d)
+        np.testing.assert_allclose(maha, 1.0, rtol=1e-4)
+        lam_max = np.linalg.eigvalsh(a["covariance"][k, :2, :2])[1]
+        assert np.abs(d).max() <= np.sqrt(lam_max) * (1 + 1e-5)
+
+    # bearings: one ray per heard beacon, from the estimate along heading + bearing
+    for k, r in enumerate(data[f"{base}/bearings"]["rows"]):
+        strips = r["LineStrips2D:strips"] or []
+        heard = np.flatnonzero(a["heard"][k])
+        assert len(strips) == len(heard)
+        for strip, i in zip(strips, heard):
+            s = np.array(strip)
+            ang = a["estimate"][k, 2] + a["bearings"][k, i]
+            v = s[1] - s[0]
+            np.testing.assert_allclose(s[0], a["estimate"][k, :2], rtol=1e-6, atol=1e-6)
+            assert np.hypot(*v) == pytest.approx(
+                np.hypot(*(a["beacons"][k, i] - a["estimate"][k, :2])), rel=1e-5)
+            assert np.arctan2(v[1], v[0]) == pytest.approx(np.arctan2(np.sin(ang), np.cos(ang)),
+                                                            abs=1e-5)
+
+    # plan: estimate followed by the P waypoints
+    for k, r in enumerate(data[f"{base}/plan/branch"]["rows"]):
+        (strip,) = r["LineStrips2D:strips"]
+        expect = np.vstack([a["estimate"][k, :2], a["plan"][k]])
+        np.testing.assert_allclose(np.array(strip), expect, rtol=1e-5, atol=1e-6)
+    # whole paths are static strips
+    (path_row,) = data[f"{base}/truth/path"]["static"]
+    np.testing.assert_allclose(np.array(path_row["LineStrips2D:strips"][0]), a["truth"][:, :2],
+                               rtol=1e-6, atol=1e-6)
+
+    # time series against independent computations
+    steps, det = series(data, "/series/log10_det/run_0003/det_P")
+    assert steps.tolist() == list(range(K + 1))
+    np.testing.assert_allclose(det, np.log10(np.linalg.det(a["covariance"])), rtol=1e-10)
+    e = a["truth"] - a["estimate"]
+    e[:, 2] = np.angle(np.exp(1j * e[:, 2]))
+    _, head = series(data, "/series/heading_error_rad/run_0003")
+    np.testing.assert_allclose(head, e[:, 2], atol=1e-12)
+    _, pos = series(data, "/series/position_error_km/run_0003")
+    np.testing.assert_allclose(pos, np.hypot(e[:, 0], e[:, 1]), rtol=1e-12)
+    _, ne = series(data, "/series/nees/run_0003")
+    np.testing.assert_allclose(ne, [ek @ np.linalg.solve(pk, ek)
+                                    for ek, pk in zip(e, a["covariance"])], rtol=1e-9)
+    for key in ("omega", "objective", "decision_time_s"):
+        _, val = series(data, f"/series/{key}/run_0003")
+        np.testing.assert_allclose(val, a[key], rtol=1e-12)
+    _, band = series(data, "/series/nees/chi2_95/upper")
+    assert band.tolist() == pytest.approx([9.348403604496149] * 2)
+
+    try:
+        from aoa_ipp import bounds
+    except ImportError:
+        assert "PCRLB skipped: aoa_ipp.bounds is not importable" in notes
+        assert "/series/log10_det/run_0003/pcrlb" not in data
+    else:
+        p0 = np.diag(run.config["scenario"]["P0"])
+        ref = bounds.pcrlb(a["truth"], a["omega"], a["beacons"], a["heard"], p0, ModelParams())
+        _, got = series(data, "/series/log10_det/run_0003/pcrlb")
+        np.testing.assert_allclose(got, np.log10(np.linalg.det(ref)), rtol=1e-9)
+
+    # a blueprint with the map and the time series is stored beside the recording
+    assert RrdReader(path).blueprints()
+
+
+def test_failed_run_drops_rows_after_the_fault(tmp_path):
+    run = synthetic_run(run_index=5, fail_at=12)
+    path = tmp_path / "failed.rrd"
+    record([run], path)
+    data = read_back(path)
+    steps, _ = series(data, "/series/log10_det/run_0005/det_P")
+    assert steps.tolist() == list(range(13))
+    for entity in ("estimate/ellipse", "estimate/position", "truth/position", "truth/heading",
+                   "plan/branch", "bearings"):
+        assert len(data[f"/map/run_0005/{entity}"]["rows"]) == 13, entity
+    assert len(data["/map/run_0005/beacons"]["rows"]) == K + 1   # beacons stay finite
+    steps, _ = series(data, "/series/omega/run_0005")
+    assert len(steps) == K + 1
+
+
+def test_runs_are_overlaid(tmp_path):
+    runs = [synthetic_run(run_index=i, seed=i) for i in (0, 4, 11)]
+    path = tmp_path / "cell.rrd"
+    record(runs, path)
+    data = read_back(path)
+    for i in (0, 4, 11):
+        name = f"run_{i:04d}"
+        assert len(data[f"/map/{name}/estimate/ellipse"]["rows"]) == K + 1
+        assert len(data[f"/series/nees/{name}"]["rows"]) == K + 1
+        (style,) = data[f"/series/nees/{name}"]["static"]
+        assert style["SeriesLines:names"] == [f"run {i}"]
+    runs_on_map = {p.split("/")[2] for p in data if p.startswith("/map/")}
+    assert runs_on_map == {"run_0000", "run_0004", "run_0011"}
+    colours = {data[f"/series/nees/run_{i:04d}"]["static"][0]["SeriesLines:colors"][0]
+               for i in (0, 4, 11)}
+    assert len(colours) == 3
+
+
+def test_analytics_are_off_for_the_process():
+    assert os.environ["RERUN_ANALYTICS"] == "0"
+
+
+def test_missing_path_exits_nonzero(tmp_path, capsys):
+    assert rv.main([str(tmp_path / "nope.mcap"), "--save", str(tmp_path / "x.rrd")]) == 1
+    err = capsys.readouterr().err
+    assert "nope.mcap" in err and "Traceback" not in err
+    assert not (tmp_path / "x.rrd").exists()
