@@ -35,13 +35,15 @@ class FileProblem:
     file: str
     problem: str
     steps_lost: int | None = None
+    kind: str = "damaged"  # unreadable, damaged, incomplete, foreign, duplicate, length, failed, missing
 
     def __str__(self):
         lost = "" if self.steps_lost is None else f" ({self.steps_lost} steps lost)"
         return f"{self.file}: {self.problem}{lost}"
 
     def to_dict(self):
-        return {"file": self.file, "problem": self.problem, "steps_lost": self.steps_lost}
+        return {"file": self.file, "problem": self.problem, "steps_lost": self.steps_lost,
+                "kind": self.kind}
 
 
 @dataclass
@@ -87,8 +89,10 @@ class Cell:
                  f"({self.n_steps} steps each); every metric rests on {self.n_runs} runs"]
         for p in self.problems:
             lines.append(f"  skipped {p}")
+        covered = {p.file for p in self.problems}
         for i, msg in sorted(self.failed_runs.items()):
-            lines.append(f"  run {i} failed in the pipeline: {msg}")
+            if f"run_{i:04d}.mcap" not in covered:
+                lines.append(f"  run {i} failed in the pipeline: {msg}")
         return "\n".join(lines)
 
 
@@ -179,10 +183,10 @@ def load_cell(path) -> Cell:
             prefix = str(f)
             if msg.startswith(prefix):
                 msg = msg[len(prefix):].lstrip(": ")
-            problems.append(FileProblem(f.name, f"unreadable: {msg}", expected))
+            problems.append(FileProblem(f.name, f"unreadable: {msg}", expected, "unreadable"))
             continue
         except Exception as exc:  # a reader bug must not hide the other files
-            problems.append(FileProblem(f.name, f"unreadable: {type(exc).__name__}: {exc}", expected))
+            problems.append(FileProblem(f.name, f"unreadable: {type(exc).__name__}: {exc}", expected, "unreadable"))
             continue
         logs.append(log)
 
@@ -194,30 +198,49 @@ def load_cell(path) -> Cell:
         runs_expected = config.get("runs")
 
     cell_science = _science(config) if config else None
+    cell_hash = (meta or {}).get("config_hash")
+    try:
+        from pipeline.config import config_hash as hash_of
+    except ImportError:  # the pipeline's config module is optional for analysis
+        hash_of = None
     complete = []
     seen: dict[int, str] = {}
     for log in logs:
         name = Path(log.path).name
         n_steps = int(log.n_steps)
         exp = int(log.expected_steps) if getattr(log, "expected_steps", None) else expected
-        if cell_science is not None and log.config and _science(log.config) != cell_science:
-            diff = [k for k in SCIENCE_KEYS
-                    if (log.config or {}).get(k) != (cell_science or {}).get(k)]
-            problems.append(FileProblem(name, "foreign: its config differs from the cell's in "
-                                        + ", ".join(diff), None))
+        lost = None if exp is None else max(exp - n_steps, 0)
+        foreign = None
+        if cell_hash and hash_of is not None and log.config:
+            try:
+                if hash_of(log.config) != cell_hash:
+                    foreign = "its config hash differs from cell.json's"
+            except Exception:  # noqa: BLE001 - fall back to comparing the science sections
+                hash_of = None
+        if foreign is None and cell_science is not None and log.config \
+                and _science(log.config) != cell_science:
+            diff = [k for k in SCIENCE_KEYS if log.config.get(k) != cell_science.get(k)]
+            foreign = "its config differs from the cell's in " + ", ".join(diff)
+        if foreign:
+            problems.append(FileProblem(name, f"foreign: {foreign}", None, "foreign"))
+            continue
+        status = getattr(log, "status", "ok") or "ok"
+        if status != "ok":
+            fs = getattr(log, "failed_step", -1)
+            at = f" at step {fs}" if fs is not None and fs >= 0 else ""
+            err = getattr(log, "error", None) or "no message"
+            lost_f = lost if fs is None or fs < 0 or exp is None else max(exp - fs, 0)
+            problems.append(FileProblem(name, f"run {status}{at} in the simulation: {err}", lost_f, "failed"))
             continue
         if log.damage:
-            lost = None if exp is None else max(exp - n_steps, 0)
-            problems.append(FileProblem(name, f"damaged: {log.damage}; {n_steps} of "
-                                        f"{exp if exp is not None else '?'} steps readable", lost))
+            problems.append(FileProblem(name, f"damaged: {log.damage}", lost, "damaged"))
             continue
         if exp is not None and n_steps != exp:
-            problems.append(FileProblem(name, f"incomplete: {n_steps} of {exp} steps",
-                                        max(exp - n_steps, 0)))
+            problems.append(FileProblem(name, f"incomplete: {n_steps} of {exp} steps", lost, "incomplete"))
             continue
         if int(log.run_index) in seen:
             problems.append(FileProblem(name, f"duplicate run index {log.run_index} "
-                                        f"(also in {seen[int(log.run_index)]})", None))
+                                        f"(also in {seen[int(log.run_index)]})", None, "duplicate"))
             continue
         seen[int(log.run_index)] = name
         complete.append(log)
@@ -230,10 +253,18 @@ def load_cell(path) -> Cell:
             if int(log.n_steps) != length:
                 problems.append(FileProblem(Path(log.path).name,
                                             f"length {log.n_steps} differs from the "
-                                            f"{length} steps of the other runs", None))
+                                            f"{length} steps of the other runs", None, "length"))
             else:
                 kept.append(log)
         complete = kept
+    present = {Path(f).name for f in files}
+    if isinstance(runs_expected, int):
+        status_of = (meta or {}).get("runs_status") or {}
+        for i in range(runs_expected):
+            fname = f"run_{i:04d}.mcap"
+            if fname not in present and i not in failed_runs:
+                st = (status_of.get(str(i)) or {}).get("status", "no record")
+                problems.append(FileProblem(fname, f"missing (cell.json status: {st})", expected, "missing"))
     if not complete:
         detail = "; ".join(str(p) for p in problems) or "no readable runs"
         raise CellError(f"{path}: no complete run to analyse ({detail})")
@@ -249,3 +280,29 @@ def load_cell(path) -> Cell:
                 seeds=np.array([l.seed if l.seed is not None else -1 for l in complete]),
                 t=t, arrays=arrays, model=dict(complete[0].model or {}),
                 problems=problems, runs_expected=runs_expected, failed_runs=failed_runs)
+
+
+#: Planner parameters reported in metrics.json, by planner name.
+PLANNER_PARAMS = {"lsla": ("l", "m", "branch", "objective"), "rig": ("r_near", "n_samples")}
+
+
+def describe(config: dict) -> dict:
+    """scenario name, planner name and the planner's reported parameters of a config."""
+    sc = (config or {}).get("scenario") or {}
+    pl = (config or {}).get("planner") or {}
+    name = pl.get("name")
+    out = {"scenario": sc.get("name"), "planner": name}
+    for key in PLANNER_PARAMS.get(name, ()):
+        out[key] = pl.get(key)
+    return out
+
+
+def label(desc: dict) -> str:
+    """Short human label of a cell, e.g. ``s1 lsla l=3 m=3 branch=all``."""
+    parts = [str(desc.get("scenario") or "?"), str(desc.get("planner") or "?")]
+    for key in PLANNER_PARAMS.get(desc.get("planner"), ()):
+        value = desc.get(key)
+        if value is None or (key == "objective" and value == "posterior"):
+            continue  # the default objective goes unsaid
+        parts.append(f"{key}={value}")
+    return " ".join(parts)

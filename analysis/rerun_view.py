@@ -19,7 +19,8 @@ Entity layout (``run_XXXX`` is the run index, k = 0..K the step):
 - ``series/<metric>/run_XXXX`` — Scalars: ``log10_det/run_XXXX/{det_P,pcrlb}`` (log10 of
   det P_{k|k} (Eq. 11) and of det J_k^-1, the PCRLB), ``nees`` (e^T P^-1 e, with the 95%
   chi-square band of 3 dof in ``nees/chi2_95``), ``position_error_km``, ``heading_error_rad``
-  (wrapped), ``omega``, ``objective``, ``decision_time_s``.
+  (wrapped), ``omega``, ``objective`` (log10 unless it can be <= 0, see
+  :func:`objective_series`), ``decision_time_s``.
 
 Every time-varying entity is sent with one :func:`rerun.send_columns` call on the ``step``
 (sequence) and ``time`` (duration, s) timelines. Non-finite rows (a failed run after its
@@ -58,7 +59,7 @@ SERIES = (
     ("position_error_km", "position error (km)"),
     ("heading_error_rad", "heading error (rad)"),
     ("omega", "turn rate (rad/s)"),
-    ("objective", "objective of the chosen branch"),
+    ("objective", "objective of the chosen branch (log10)"),
     ("decision_time_s", "decision time (s)"),
 )
 
@@ -155,8 +156,26 @@ def pcrlb_log10_det(run, arrays):
     return _log10_det(np.asarray(bound, dtype=float))
 
 
+def objective_series(run, objective):
+    """The objective as plotted: log10 of it (it spans orders of magnitude: det, trace, or
+    sums of them along the branch) unless the planner's objective is ``logdet`` or some
+    value is <= 0, in which case the raw values. Returns (values (K+1,), is_log10)."""
+    objective = np.asarray(objective, dtype=float)
+    planner = (run.config or {}).get("planner") or {}
+    finite = objective[np.isfinite(objective)]
+    if planner.get("objective") == "logdet" or (finite <= 0).any():
+        return objective, False
+    with np.errstate(divide="ignore", invalid="ignore"):
+        return np.log10(objective), True
+
+
 # ---------------------------------------------------------------------------------------------
 # logging into a recording
+
+def _ui(points: float) -> float:
+    """A radius in UI points (Rerun reads negative radii so)."""
+    return -float(points)
+
 
 def run_name(run) -> str:
     return f"run_{int(run.run_index):04d}"
@@ -223,21 +242,22 @@ def log_run(run, rec: rr.RecordingStream, color, *, notes: list[str] | None = No
     base = f"map/{name}"
     color = np.asarray(color, dtype=np.uint8)
     light = (0.5 * color + 0.5 * 255).astype(np.uint8)
-    try:
+    try:  # heading arrow: the distance flown in 10 steps
         params = model_params(run)
-        speed_step = params.V * params.T
-    except (TypeError, ValueError, KeyError):
-        speed_step = float(np.nanmedian(np.linalg.norm(np.diff(truth[:, :2], axis=0), axis=-1)))
-    arrow = 10.0 * speed_step if np.isfinite(speed_step) and speed_step > 0 else 0.3
-    radius = 0.25 * arrow
+        arrow = 10.0 * params.V * params.T
+    except (TypeError, ValueError, KeyError, AttributeError):
+        arrow = 0.3
+    # Radii in UI points (negative values in Rerun), so that lines and markers keep their
+    # size whatever the zoom: a 1-sigma ellipse can be metres or kilometres across.
+    line, thin, marker = _ui(1.5), _ui(0.75), _ui(4.0)
 
     # paths: static, the whole run at once
     for who, xyz, col in (("truth", truth, color), ("estimate", est, light)):
         ok = np.isfinite(xyz[:, :2]).all(-1)
         if ok.sum() >= 2:
             rec.log(f"{base}/{who}/path", rr.LineStrips2D([xyz[ok, :2]], colors=col,
-                                                          radii=0.3 * radius), static=True)
-        _send_points(rec, f"{base}/{who}/position", steps, t, xyz[:, :2], col, radius)
+                                                          radii=line), static=True)
+        _send_points(rec, f"{base}/{who}/position", steps, t, xyz[:, :2], col, marker)
     ok = np.isfinite(truth).all(-1)
     if ok.any():
         vec = arrow * np.stack([np.cos(truth[ok, 2]), np.sin(truth[ok, 2])], axis=-1)
@@ -250,7 +270,7 @@ def log_run(run, rec: rr.RecordingStream, color, *, notes: list[str] | None = No
     ok = np.isfinite(est[:, :2]).all(-1) & np.isfinite(cov[:, :2, :2]).all((-1, -2))
     ring = covariance_ellipse(est[ok, :2], cov[ok][:, :2, :2])
     _send_strips(rec, f"{base}/estimate/ellipse", steps[ok], t[ok], list(ring),
-                 np.ones(ok.sum(), dtype=int), light, 0.3 * radius)
+                 np.ones(ok.sum(), dtype=int), light, line)
 
     # beacons (B per step), coloured by whether they were heard at k
     if "beacons" in a:
@@ -265,7 +285,7 @@ def log_run(run, rec: rr.RecordingStream, color, *, notes: list[str] | None = No
                 f"{base}/beacons", indexes=_indexes(steps[ok], t[ok]),
                 columns=rr.Points2D.columns(positions=bea[ok].reshape(-1, 2), colors=cols,
                                             labels=labels,
-                                            radii=np.full(cols.shape[0], 1.5 * radius)
+                                            radii=np.full(cols.shape[0], _ui(6.0))
                                             ).partition(np.full(ok.sum(), nb)),
                 recording=rec)
 
@@ -281,7 +301,7 @@ def log_run(run, rec: rr.RecordingStream, color, *, notes: list[str] | None = No
             mask = heard & np.isfinite(ray).all((-1, -2))
             rows = np.isfinite(est).all(-1)
             _send_strips(rec, f"{base}/bearings", steps[rows], t[rows], list(ray[rows][mask[rows]]),
-                         mask[rows].sum(1), _HEARD, 0.1 * radius)
+                         mask[rows].sum(1), _HEARD, thin)
 
     # chosen branch of each decision: estimate -> plan waypoints (P per step)
     plan = np.asarray(a.get("plan", np.zeros((n, 0, 2))), dtype=float)
@@ -293,13 +313,13 @@ def log_run(run, rec: rr.RecordingStream, color, *, notes: list[str] | None = No
             rr.send_columns(
                 f"{base}/plan/waypoints", indexes=_indexes(steps[rows], t[rows]),
                 columns=rr.Points2D.columns(positions=flat, colors=np.tile(color, (len(flat), 1)),
-                                            radii=np.full(len(flat), 0.5 * radius)
+                                            radii=np.full(len(flat), _ui(2.5))
                                             ).partition(wp_ok.sum(1)),
                 recording=rec)
         full = wp_ok.all(1)
         branch = np.concatenate([est[rows][full, None, :2], plan[rows][full]], axis=1)
         _send_strips(rec, f"{base}/plan/branch", steps[rows], t[rows], list(branch),
-                     full.astype(int), color, 0.2 * radius)
+                     full.astype(int), color, thin)
 
     # time series
     label = f"run {int(run.run_index)}"
@@ -320,9 +340,13 @@ def log_run(run, rec: rr.RecordingStream, color, *, notes: list[str] | None = No
     _send_scalars(rec, f"series/position_error_km/{name}", steps, t,
                   np.linalg.norm(err[:, :2], axis=-1), color, label)
     _send_scalars(rec, f"series/heading_error_rad/{name}", steps, t, err[:, 2], color, label)
-    for key in ("omega", "objective", "decision_time_s"):
+    for key in ("omega", "decision_time_s"):
         if key in a:
             _send_scalars(rec, f"series/{key}/{name}", steps, t, a[key], color, label)
+    if "objective" in a:
+        values, log = objective_series(run, a["objective"])
+        _send_scalars(rec, f"series/objective/{name}", steps, t, values, color,
+                      f"{label} log10" if log else label)
 
 
 def log_runs(runs, recording: rr.RecordingStream) -> list[str]:
@@ -390,12 +414,17 @@ def _load(path: Path, max_runs: int | None, err) -> tuple[list, int]:
     for f in files:
         try:
             run = logs.read_run(f)
-        except (logs.LogError, OSError) as exc:
-            print(f"aoa-view: {f}: unreadable: {exc}", file=err)
+        except logs.LogError as exc:        # its message starts with the file's path
+            print(f"aoa-view: unreadable: {exc}", file=err)
+            continue
+        except OSError as exc:
+            print(f"aoa-view: unreadable: {f}: {exc.strerror or exc}", file=err)
             continue
         if getattr(run, "damage", None):
-            n = len(np.asarray(run.arrays.get("t", [])))
-            print(f"aoa-view: {f}: damaged ({run.damage}); showing the {n} recoverable steps",
+            print(f"aoa-view: damaged: {f}: {run.damage}", file=err)
+        if getattr(run, "status", "ok") == "failed":
+            print(f"aoa-view: {f}: the run failed at step {getattr(run, 'failed_step', -1)}"
+                  f" ({getattr(run, 'error', None)}); its steps up to the fault are shown",
                   file=err)
         runs.append(run)
     return runs, total

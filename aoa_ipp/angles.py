@@ -14,16 +14,17 @@ TWO_PI = 2.0 * np.pi
 def wrap(angle):
     """Wrap angles (any shape) to [-pi, pi).
 
-    ``fmod`` (exact) brings ``a`` into (-2pi, 2pi), one exact subtraction of ``2pi`` brings
-    it into [-pi, pi], and ``+pi`` maps to ``-pi`` so the interval is half-open. The result
-    is the exact remainder of ``a`` modulo the float ``2pi``; angles already in [-pi, pi)
-    come back unchanged (up to the sign of zero). The textbook ``(a + pi) mod 2pi - pi``
-    rounds through ``a + pi`` and so loses up to ~4e-16 absolute even for small angles
-    (``wrap(1e-12)`` was off by 9e-5 relative), corrupting small wrapped residuals.
+    ``fmod`` (exact) brings ``a`` into (-2pi, 2pi); then one subtraction of ``2pi`` from
+    values in [pi, 2pi), or one addition to values in (-2pi, -pi), lands in [-pi, pi) —
+    both exact by Sterbenz's lemma. The result is the exact remainder of ``a`` modulo the
+    float ``2pi``; angles already in [-pi, pi) come back unchanged, bit for bit. The
+    textbook ``(a + pi) mod 2pi - pi`` rounds through ``a + pi`` and so loses up to ~4e-16
+    absolute even for small angles (``wrap(1e-12)`` was off by 9e-5 relative), corrupting
+    small wrapped residuals. The compiled planner kernel implements the same three steps.
     """
     a = np.fmod(np.asarray(angle, dtype=float), TWO_PI)
-    r = a - TWO_PI * np.rint(a / TWO_PI)
-    return np.where(r >= np.pi, r - TWO_PI, r)
+    a = np.where(a >= np.pi, a - TWO_PI, a)
+    return np.where(a < -np.pi, a + TWO_PI, a)
 
 
 def circular_mean(angles, weights, axis: int = -1, reference=None):

@@ -553,7 +553,12 @@ def _scan_file(data: bytes) -> _Scan:
             elif opcode == _OP_STATISTICS:
                 scan.statistics = _parse(Statistics, body)
             elif opcode == _OP_FOOTER:
-                _parse(Footer, body)
+                footer = _parse(Footer, body)
+                # The summary CRC covers the summary section and the footer up to itself.
+                start = footer.summary_start or pos
+                if (footer.summary_crc != 0 and start <= pos
+                        and zlib.crc32(view[start:pos + 9 + 16]) != footer.summary_crc):
+                    scan.problem("summary CRC mismatch")
                 if data[stop:] != _MAGIC:
                     scan.problem("no closing magic after the footer")
                 else:

@@ -206,9 +206,11 @@ def test_recording_content_of_one_run(tmp_path):
     _, ne = series(data, "/series/nees/run_0003")
     np.testing.assert_allclose(ne, [ek @ np.linalg.solve(pk, ek)
                                     for ek, pk in zip(e, a["covariance"])], rtol=1e-9)
-    for key in ("omega", "objective", "decision_time_s"):
+    for key in ("omega", "decision_time_s"):
         _, val = series(data, f"/series/{key}/run_0003")
         np.testing.assert_allclose(val, a[key], rtol=1e-12)
+    _, val = series(data, "/series/objective/run_0003")
+    np.testing.assert_allclose(val, np.log10(np.linalg.det(a["covariance"])), rtol=1e-10)
     _, band = series(data, "/series/nees/chi2_95/upper")
     assert band.tolist() == pytest.approx([9.348403604496149] * 2)
 
@@ -242,6 +244,17 @@ def test_failed_run_drops_rows_after_the_fault(tmp_path):
     assert len(steps) == K + 1
 
 
+def test_objective_is_raw_when_it_can_be_negative(tmp_path):
+    run = synthetic_run(run_index=2)
+    run.config["planner"] = {"name": "lsla", "objective": "logdet"}
+    run.arrays["objective"] = np.log(np.linalg.det(run.arrays["covariance"]))
+    record([run], tmp_path / "logdet.rrd")
+    data = read_back(tmp_path / "logdet.rrd")
+    _, val = series(data, "/series/objective/run_0002")
+    np.testing.assert_allclose(val, run.arrays["objective"], rtol=1e-12)
+    assert data["/series/objective/run_0002"]["static"][0]["SeriesLines:names"] == ["run 2"]
+
+
 def test_runs_are_overlaid(tmp_path):
     runs = [synthetic_run(run_index=i, seed=i) for i in (0, 4, 11)]
     path = tmp_path / "cell.rrd"
@@ -269,3 +282,116 @@ def test_missing_path_exits_nonzero(tmp_path, capsys):
     err = capsys.readouterr().err
     assert "nope.mcap" in err and "Traceback" not in err
     assert not (tmp_path / "x.rrd").exists()
+
+
+# ------------------------------------------------------------------------------------------
+# real MCAP files through pipeline.logs and the command line
+
+def write_mcap(path, run, K=K):
+    from aoa_ipp.ukf import UKFParams
+    from pipeline.logs import write_run
+
+    config = {"scenario": {"P0": run.config["scenario"]["P0"], "T": 1.0, "duration": float(K)}}
+    return write_run(path, run.arrays, config=config, seed=0, run_index=run.run_index,
+                     model=ModelParams(), ukf=UKFParams())
+
+
+@pytest.fixture
+def cell(tmp_path):
+    """A cell directory: runs 0 and 1 intact, run 2 truncated mid-file, run 3 garbage."""
+    d = tmp_path / "cell"
+    d.mkdir()
+    write_mcap(d / "run_0000.mcap", synthetic_run(run_index=0, seed=0))
+    write_mcap(d / "run_0001.mcap", synthetic_run(run_index=1, seed=1))
+    long = write_mcap(tmp_path / "long.mcap", synthetic_run(run_index=2, seed=2, K=400), K=400)
+    data = long.read_bytes()
+    (d / "run_0002.mcap").write_bytes(data[: len(data) // 2])
+    (d / "run_0003.mcap").write_bytes(b"\x89MCAP0\r\n" + b"\x00garbage" * 10)
+    (d / "cell.json").write_text("{}")
+    return d
+
+
+def test_single_mcap_run_round_trip(tmp_path, capsys):
+    run = synthetic_run(run_index=7, seed=3)
+    f = write_mcap(tmp_path / "run_0007.mcap", run)
+    out = tmp_path / "view" / "run.rrd"
+    assert rv.main([str(f), "--save", str(out)]) == 0
+    assert "Traceback" not in capsys.readouterr().err
+    data = read_back(out)
+    steps, det = series(data, "/series/log10_det/run_0007/det_P")
+    assert steps.tolist() == list(range(K + 1))
+    np.testing.assert_allclose(det, np.log10(np.linalg.det(run.arrays["covariance"])),
+                               rtol=1e-10)
+    rows = data["/map/run_0007/beacons"]["rows"]
+    assert len(rows) == K + 1 and all(len(r["Points2D:positions"]) == B for r in rows)
+
+
+def test_cell_overlays_runs_and_reports_damage(cell, tmp_path, capsys):
+    out = tmp_path / "cell.rrd"
+    assert rv.main([str(cell), "--save", str(out), "--max-runs", "0"]) == 0
+    err = capsys.readouterr().err
+    assert "Traceback" not in err
+    lines = err.strip().splitlines()
+    damaged = [ln for ln in lines if "run_0002.mcap" in ln]
+    unreadable = [ln for ln in lines if "run_0003.mcap" in ln]
+    assert len(damaged) == 1 and "damaged" in damaged[0] and "truncated" in damaged[0]
+    assert len(unreadable) == 1 and "unreadable" in unreadable[0]
+    data = read_back(out)
+    assert {p.split("/")[2] for p in data if p.startswith("/map/")} == {
+        "run_0000", "run_0001", "run_0002"}
+    for i in (0, 1):
+        assert len(data[f"/series/nees/run_{i:04d}"]["rows"]) == K + 1
+    from pipeline.logs import read_run
+    recovered = read_run(cell / "run_0002.mcap").n_steps
+    assert 0 < recovered < 401
+    assert len(data["/series/nees/run_0002"]["rows"]) == recovered
+    assert len(data["/map/run_0002/estimate/ellipse"]["rows"]) == recovered
+
+
+def test_max_runs_limits_the_overlay(cell, tmp_path, capsys):
+    out = tmp_path / "two.rrd"
+    assert rv.main([str(cell), "--save", str(out), "--max-runs", "2"]) == 0
+    assert "showing 2 of 4 runs" in capsys.readouterr().err
+    data = read_back(out)
+    assert {p.split("/")[2] for p in data if p.startswith("/map/")} == {"run_0000", "run_0001"}
+
+
+def test_nothing_readable_exits_nonzero(cell, tmp_path, capsys):
+    out = tmp_path / "bad.rrd"
+    assert rv.main([str(cell / "run_0003.mcap"), "--save", str(out)]) == 1
+    err = capsys.readouterr().err
+    assert "run_0003.mcap" in err and "Traceback" not in err
+    empty = tmp_path / "empty_cell"
+    empty.mkdir()
+    assert rv.main([str(empty), "--save", str(out)]) == 1
+    assert "no run files" in capsys.readouterr().err
+
+
+def console_script_command(name="aoa-view"):
+    """The installed console script when it runs the entry point pyproject.toml declares;
+    else the same call pip's generated script makes (a venv installed from an older
+    pyproject still has a stale script until `make venv` reinstalls)."""
+    import tomllib
+
+    target = tomllib.loads((ROOT / "pyproject.toml").read_text())["project"]["scripts"][name]
+    module, func = target.split(":")
+    exe = Path(sys.executable).with_name(name)
+    if exe.exists() and f"from {module} import {func}" in exe.read_text():
+        return [str(exe)]
+    return [sys.executable, "-c", f"import sys; from {module} import {func}; sys.exit({func}())"]
+
+
+def test_console_script(cell, tmp_path):
+    cmd = console_script_command()
+    out = tmp_path / "cli.rrd"
+    env = dict(os.environ, RERUN_ANALYTICS="0")
+    proc = subprocess.run([*cmd, str(cell / "run_0001.mcap"), "--save", str(out)],
+                          capture_output=True, text=True, cwd=ROOT, env=env, timeout=120)
+    assert proc.returncode == 0, proc.stderr
+    assert "Traceback" not in proc.stderr
+    data = read_back(out)
+    assert len(data["/series/log10_det/run_0001/det_P"]["rows"]) == K + 1
+    proc = subprocess.run([*cmd, str(cell / "run_0003.mcap"), "--save", str(out)],
+                          capture_output=True, text=True, cwd=ROOT, env=env, timeout=120)
+    assert proc.returncode == 1
+    assert len(proc.stderr.strip().splitlines()) == 2 and "Traceback" not in proc.stderr

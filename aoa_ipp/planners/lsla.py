@@ -13,7 +13,10 @@ covariance (``posterior``), ``det`` of the predicted covariance (``predicted``),
 log det of the updated covariance. Branch cost: the sum of the node objectives along the
 branch (``branch="all"``) or the leaf's objective (``branch="leaf"``). The proximity
 constraint of Eq. 16 makes a node closer than ``d_min`` to an active beacon infeasible,
-and with it every branch through it.
+and with it every branch through it. A candidate whose scored covariance is not finite and
+positive definite is infeasible too (the UKF calls run with ``check=False``, so a broken
+candidate yields NaN or a non-positive determinant, scored +inf, and NaN descendants). With
+``objective="predicted"`` the leaves' covariance updates are skipped: nothing uses them.
 
 Batching: level ``j`` of the tree holds ``m**j`` nodes for each of the N runs, arrays
 ``(N, m**j, ...)``; node ``i`` of level ``j`` has children ``i*m + k``, k = 0..m-1, so the

@@ -1,0 +1,17 @@
+# @package _global_
+# Paper Fig. 5: beacon loss at 200 s, one beacon (s3a) or two (s3b); LSLA l=3, m=3,
+# branch=all and RIG r_near=10 km with 81 waypoints (4 cells). The planner parameters are
+# set here explicitly for both planners; the sweep swaps the planner group.
+#   aoa-run -m experiment=fig5
+defaults:
+  - override /scenario: s3a
+  - override /planner: lsla
+
+experiment: fig5
+out: results/${experiment}
+
+hydra:
+  sweeper:
+    params:
+      scenario: s3a,s3b
+      planner: lsla,rig

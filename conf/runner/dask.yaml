@@ -1,0 +1,12 @@
+# Dask runner: batches go to an existing Dask cluster through
+# distributed.Client(address).get_executor(), a concurrent.futures.Executor.
+#   aoa-run runner=dask runner.address=tcp://HOST:8786 ...
+# The workers must import this project (same environment) and see the out= directory
+# (shared file system): each worker writes its runs' MCAP files itself.
+kind: dask
+workers: null
+# the scheduler's address; required (aoa-run stops with "runner.address: ..." if missing)
+address: ???
+batch_size: 10
+progress: auto
+log_every_s: 10.0

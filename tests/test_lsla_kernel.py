@@ -1,0 +1,74 @@
+"""The compiled tree-level kernel computes the same UKF as aoa_ipp.ukf (the numpy reference)."""
+import numpy as np
+import pytest
+
+from aoa_ipp import ukf as U
+from aoa_ipp.model import ModelParams, distances
+from aoa_ipp.planners.lsla_kernel import HAVE_NUMBA, expand_level
+
+pytestmark = pytest.mark.skipif(not HAVE_NUMBA, reason="numba not installed")
+
+
+def reference(mean, cov, omegas, beacons, heard, per_run, model, ukf):
+    run = np.arange(mean.shape[0]) // per_run
+    mp, pp, pts = U.predict(mean[:, None], cov[:, None], omegas, model, ukf, check=False)
+    pu = U.covariance_update(mp, pp, heard[run][:, None], beacons[run][:, None], model, ukf,
+                             points=pts, check=False)
+    near = np.where(heard[run][:, None], distances(mp, beacons[run][:, None]), np.inf).min(-1)
+    return mp, pp, pu, near
+
+
+def kernel(mean, cov, omegas, beacons, heard, per_run, model, ukf, need_update=True):
+    wm, wc = ukf.weights
+    return expand_level(mean, cov, omegas, beacons, heard, per_run, model.V, model.T,
+                        np.diag(model.Q).copy(), model.sigma2, model.sigma2_min, wm, wc, ukf.lam,
+                        ukf.redraw, need_update)
+
+
+def random_case(rng, runs, per_run, n_beacons):
+    M = runs * per_run
+    mean = np.column_stack([rng.uniform(-3, 3, (M, 2)), rng.uniform(-np.pi, np.pi, M)])
+    mean[: M // 3, 2] = np.pi - rng.uniform(0, 1e-3, M // 3)  # headings at the seam
+    mean[M // 3: 2 * M // 3, 2] = -np.pi + rng.uniform(0, 1e-3, M // 3)
+    A = rng.standard_normal((M, 3, 3)) * rng.uniform(0.01, 0.3, (M, 1, 1))
+    cov = A @ A.transpose(0, 2, 1) + 1e-5 * np.eye(3)
+    beacons = rng.uniform(-6, 6, (runs, n_beacons, 2))
+    heard = rng.random((runs, n_beacons)) > 0.25
+    return mean, cov, beacons, heard
+
+
+@pytest.mark.parametrize("redraw", [True, False])
+@pytest.mark.parametrize("n_beacons", [1, 3, 4])
+def test_kernel_equals_numpy_ukf(redraw, n_beacons):
+    model, ukf = ModelParams(), U.UKFParams(redraw=redraw)
+    rng = np.random.default_rng(n_beacons + 10 * redraw)
+    for _ in range(5):
+        mean, cov, beacons, heard = random_case(rng, 4, 6, n_beacons)
+        omegas = np.linspace(-model.omega_max, model.omega_max, 5)
+        got = kernel(mean, cov, omegas, beacons, heard, 6, model, ukf)
+        want = reference(mean, cov, omegas, beacons, heard, 6, model, ukf)
+        np.testing.assert_array_equal(got[0], want[0])  # predicted means: same operations
+        np.testing.assert_allclose(got[1], want[1], rtol=0, atol=1e-15 * np.abs(want[1]).max())
+        scale = np.abs(want[2]).max(axis=(-1, -2), keepdims=True)
+        np.testing.assert_allclose(got[2], want[2], rtol=0, atol=1e-12 * scale.max())
+        assert np.all(np.abs(got[2] - want[2]) <= 1e-12 * scale)
+        np.testing.assert_array_equal(got[3], want[3])
+
+
+def test_non_positive_definite_parent_gives_nan_children():
+    model, ukf = ModelParams(), U.UKFParams()
+    mean = np.zeros((2, 3))
+    cov = np.stack([np.eye(3) * 1e-2, -np.eye(3)])
+    beacons = np.array([[[3.0, 1.0], [0.0, 4.0]]])
+    got = kernel(mean, cov, np.array([-0.1, 0.0, 0.1]), beacons, np.ones((1, 2), bool), 2, model, ukf)
+    assert np.all(np.isfinite(got[2][0])) and np.all(np.isnan(got[2][1]))
+
+
+def test_no_beacon_heard_is_prediction_only():
+    model, ukf = ModelParams(), U.UKFParams()
+    mean = np.array([[0.0, 0.0, 1.0]])
+    cov = np.eye(3)[None] * 1e-2
+    beacons = np.array([[[3.0, 1.0]]])
+    got = kernel(mean, cov, np.array([0.05]), beacons, np.zeros((1, 1), bool), 1, model, ukf)
+    np.testing.assert_allclose(got[2], got[1], rtol=1e-14)
+    assert np.isinf(got[3]).all()
