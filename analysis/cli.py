@@ -115,7 +115,7 @@ def analyze_cell(cell_dir, window_s: float | None = None, band: float = M.DEFAUL
     out["missing"] = cm.missing
     out["nees_band"] = cm.scalars.get("nees_band")
     out["bootstrap"] = {"resamples": int(n_boot), "seed": int(seed),
-                        "avg_objective_method": "BCa", "settling_time_method": "percentile",
+                        "avg_objective_method": "log-basic", "settling_time_method": "percentile",
                         "unsettled_fraction": cm.scalars.get("bootstrap_unsettled_fraction")}
     out["pcrlb_range_term"] = True
     out["steps_note"] = "steps = K+1 logged time steps per run (k = 0 is the initial state)"

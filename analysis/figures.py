@@ -241,8 +241,7 @@ def table_heatmap(table: dict, path) -> Path:
                 Z[i, j] = ent[(l, m)]["ours"]
     fig, ax = _new((1.3 * len(cols) + 2.5, 0.9 * len(rows) + 1.8))
     masked = np.ma.masked_invalid(Z)
-    cmap = matplotlib.colormaps["viridis"].copy()
-    cmap.set_bad("0.85")
+    cmap = matplotlib.colormaps["viridis"].with_extremes(bad="0.85")
     im = ax.imshow(masked, cmap=cmap, aspect="auto")
     fmt = table["fmt"]
     for i, l in enumerate(rows):

@@ -235,21 +235,6 @@ def bootstrap_objective(e, n_boot: int = DEFAULT_BOOTSTRAP, seed: int = DEFAULT_
     return out
 
 
-def jackknife_objective(e):
-    """Leave-one-run-out ``A_k``: (N, K+1, 3) -> (N, K+1), row i without run i.
-
-    From running sums: ``S_-i = (sum_n d_n d_n^T - d_i d_i^T - (N-1) m_-i m_-i^T) / (N-2)``,
-    ``m_-i = (sum_n d_n - d_i) / (N-1)``, with d the errors centred by their mean.
-    """
-    e = np.asarray(e, dtype=float)
-    n = e.shape[0]
-    d = e - e.mean(axis=0, keepdims=True)
-    outer = np.einsum("nki,nkj->nkij", d, d)
-    m = (d.sum(axis=0)[None] - d) / (n - 1)
-    S = (outer.sum(axis=0)[None] - outer - (n - 1) * m[..., :, None] * m[..., None, :]) / (n - 2)
-    return det3x3(S)
-
-
 def percentile_interval(replicates, level: float = 0.95):
     """Percentile bootstrap interval of finite replicates (R,) -> (lo, hi), NaNs ignored.
 
@@ -265,36 +250,39 @@ def percentile_interval(replicates, level: float = 0.95):
     return float(lo), float(hi)
 
 
-def bca_interval(replicates, estimate, jackknife, level: float = 0.95):
-    """Bias-corrected and accelerated bootstrap interval (Efron 1987) -> (lo, hi).
+def log_basic_interval(replicates, estimate, level: float = 0.95):
+    """Basic (pivotal) bootstrap interval on the log scale -> (lo, hi).
 
-    ``replicates`` (R,) bootstrap values, ``estimate`` the full-sample value, ``jackknife``
-    (N,) leave-one-out values (for the acceleration). The plain percentile interval of a
-    determinant of a sample covariance under-covers with N = 100 runs (about 87 % for a
-    nominal 95 % in tests/test_metrics.py); BCa brings it back to about 93 %. Falls back
-    to the percentile interval when the corrections are undefined.
+    For a positive scale-like statistic (a determinant of a sample covariance) the ratio
+    ``theta_hat / theta`` is nearly pivotal, and the bootstrap imitates it by
+    ``theta* / theta_hat``: ``[theta_hat^2 / q_hi, theta_hat^2 / q_lo]`` with ``q`` the
+    percentiles of the replicates. The plain percentile interval inherits the downward
+    bias of ``det`` under resampling (ties among resampled runs shrink it) and under-covers
+    (about 88 % for a nominal 95 % with N = 100 runs, as in tests/test_metrics.py); this one
+    covers about 93 %. BCa was tried too: its corrected levels reach 0.999, so its upper
+    end rests on the top one or two of 1000 replicates. ``(nan, nan)`` if the estimate or
+    the replicates are NaN; ``hi = inf`` when degenerate resamples reach the lower quantile.
     """
     r = np.asarray(replicates, dtype=float)
-    jk = np.asarray(jackknife, dtype=float)
-    if not (np.isfinite(r).all() and np.isfinite(jk).all() and np.isfinite(estimate)):
-        return percentile_interval(r, level)
-    p = np.mean(r < estimate) + 0.5 * np.mean(r == estimate)
-    d = jk.mean() - jk
-    denom = 6.0 * np.sum(d**2) ** 1.5
-    if not (0.0 < p < 1.0) or denom == 0:
-        return percentile_interval(r, level)
-    z0 = stats.norm.ppf(p)
-    a = np.sum(d**3) / denom
+    est = float(estimate)
+    if r.size == 0 or not np.isfinite(est) or est <= 0 or np.isnan(r).any():
+        return float("nan"), float("nan")
+    # A resample with 3 or fewer distinct runs has a singular covariance (det <= 0 up to
+    # rounding): it sits at the bottom of the log scale. If it reaches the 2.5 % quantile
+    # the upper end is unbounded -> (lo, inf), reported as missing by the caller.
+    with np.errstate(divide="ignore"):
+        logs = np.where(r > 0, np.log(np.where(r > 0, r, 1.0)), -1e300)
     alpha = 1.0 - level
-    z = stats.norm.ppf([alpha / 2, 1 - alpha / 2])
-    q = stats.norm.cdf(z0 + (z0 + z) / (1 - a * (z0 + z)))
-    lo, hi = np.percentile(r, 100 * q)
+    qlo, qhi = np.percentile(logs, [100 * alpha / 2, 100 * (1 - alpha / 2)], method="linear")
+    le = np.log(est)
+    with np.errstate(over="ignore", invalid="ignore"):
+        lo, hi = np.exp(2 * le - qhi), np.exp(2 * le - qlo)
     return float(lo), float(hi)
 
 
 @dataclass
 class BootstrapResult:
-    """Bootstrap intervals of the average objective (BCa) and the settling time (percentile)."""
+    """Bootstrap intervals of the average objective (log-basic) and the settling time (percentile)."""
 
     avg_objective_ci: tuple[float, float]
     settling_time_ci: tuple[float, float]
@@ -309,16 +297,14 @@ def bootstrap(e, t, window_s: float, band: float = DEFAULT_BAND,
     """95 % bootstrap intervals over runs for the average objective and the settling time
     of ``A_k``; each resample recomputes ``A_k`` from resampled runs.
 
-    The average objective gets a BCa interval (:func:`bca_interval`); the settling time, a
-    step function of the data whose jackknife is too coarse for the acceleration, the
-    percentile interval.
+    The average objective gets the log-scale basic interval (:func:`log_basic_interval`);
+    the settling time, a time on a grid with no scale structure, the percentile interval.
     """
     reps = bootstrap_objective(e, n_boot=n_boot, seed=seed)
     avg = window_mean(reps, t, window_s)
     est = window_mean(actual_objective(e), t, window_s)
-    jk = window_mean(jackknife_objective(e), t, window_s) if np.asarray(e).shape[0] > 2 else np.array([np.nan])
     st = settling_time(reps, t, window_s, band)
-    return BootstrapResult(bca_interval(avg, est, jk, level), percentile_interval(st, level),
+    return BootstrapResult(log_basic_interval(avg, est, level), percentile_interval(st, level),
                            float(np.mean(~np.isfinite(st))), int(n_boot), int(seed))
 
 
@@ -396,7 +382,8 @@ def summarize(t, truth, estimate, covariance, decision_time_s=None, pcrlb_series
             ci = [_finite_or_none(v) for v in br.avg_objective_ci]
             sc["avg_objective_ci"] = ci if None not in ci else None
             if sc["avg_objective_ci"] is None:
-                missing["avg_objective_ci"] = "bootstrap replicates not finite"
+                missing["avg_objective_ci"] = (f"too few runs ({n}): over 2.5% of bootstrap "
+                                               "resamples have a singular error covariance")
             ci = [_finite_or_none(v) for v in br.settling_time_ci]
             sc["settling_time_ci"] = ci if None not in ci else None
             if sc["settling_time_ci"] is None:

@@ -108,14 +108,15 @@ def _cell_text(e: dict, fmt: str, notes: list, tex: bool = False) -> str:
 
 
 def _runs_line(table: dict) -> str:
-    runs = sorted({e["runs"] for e in table["entries"].values() if e["runs"] is not None})
-    if not runs:
+    counts = [e["runs"] for e in table["entries"].values() if e["runs"] is not None]
+    if not counts:
         return "No cell of this table was run."
-    if len(runs) == 1:
-        return f"Each value rests on {runs[0]} runs."
-    per = ", ".join(f"l={l} m={m}: {e['runs']}" for (l, m), e in table["entries"].items()
-                    if e["runs"] is not None)
-    return f"Runs per cell differ: {per}."
+    common = max(set(counts), key=counts.count)
+    if len(set(counts)) == 1:
+        return f"Each value rests on {common} runs."
+    other = ", ".join(f"l={l} m={m}: {e['runs']}" for (l, m), e in table["entries"].items()
+                      if e["runs"] is not None and e["runs"] != common)
+    return f"Runs per cell differ: {common} runs except {other}."
 
 
 def to_markdown(table: dict) -> str:

@@ -44,7 +44,7 @@ def task(cfg: DictConfig):
     from hydra.core.hydra_config import HydraConfig
 
     from pipeline.config import ConfigError, resolve
-    from pipeline.runner import CellConflict, Session, run_cell
+    from pipeline.runner import CellConflict, RunnerError, Session, run_cell
 
     hc = HydraConfig.get()
     cell_dir = hc.runtime.output_dir
@@ -53,16 +53,17 @@ def task(cfg: DictConfig):
         config = resolve(cfg)
         session = _SESSION if _SESSION is not None else Session()
         try:
-            result = run_cell(config, cell_dir, session=session, label=label)
+            result = run_cell(config, cell_dir, session=session, label=label,
+                              overrides=list(hc.overrides.task))
         finally:
             if session is not _SESSION:
                 session.close()
-    except (ConfigError, CellConflict, ValueError) as exc:
+    except (ConfigError, CellConflict, ValueError, RunnerError) as exc:
         if os.environ.get("HYDRA_FULL_ERROR") == "1":
             raise
         _error(str(exc))
         # SystemExit passes through Hydra's job wrapper and stops a sweep here.
-        raise SystemExit(EXIT_USAGE) from None
+        raise SystemExit(EXIT_ERROR if isinstance(exc, RunnerError) else EXIT_USAGE) from None
     if _SESSION is None and result.failed:
         # No aoa-run process to turn this into exit status 3 (submitit/Slurm): fail the job.
         raise RuntimeError(f"{cell_dir}: {result.failed} of {result.runs} runs failed "
@@ -77,18 +78,25 @@ def main(argv: list[str] | None = None) -> int:
     import hydra
 
     from pipeline.config import ConfigError, conf_dir, precheck, register_configs
-    from pipeline.runner import Session
+    from pipeline.runner import FAULT_ENV, Session, check_runner, parse_faults
 
     argv = list(sys.argv[1:] if argv is None else argv)
     cells = None
     if not any(a.split("=", 1)[0] in _INFO_FLAGS for a in argv):
         try:
             cells = precheck(argv)
-        except ConfigError as exc:
+            for cell in cells:
+                check_runner(cell["runner"])
+            parse_faults(os.environ.get(FAULT_ENV))
+        except ValueError as exc:  # ConfigError is a ValueError
             if os.environ.get("HYDRA_FULL_ERROR") == "1":
                 raise
             _error(str(exc))
             return EXIT_USAGE
+        if not any(a.startswith("hydra.output_subdir=") for a in argv):
+            # Hydra would write <cell>/.hydra/*.yaml before the task can refuse a directory
+            # that holds another config's runs; cell.json records the config and overrides.
+            argv.append("hydra.output_subdir=null")
     register_configs()
 
     hydra_main = hydra.main(config_path=str(conf_dir()), config_name="config",

@@ -81,7 +81,9 @@ class BeaconsConfig:
     count: int = 3
     area: float = 20.0
     speed: float = 0.050
-    positions: Optional[List[List[float]]] = None
+    #: [[x, y], ...] km; typed Any because OmegaConf 2.3 rejects ints in nested float
+    #: lists ([[0, 1]]); :func:`validate` checks the entries and converts them to float
+    positions: Optional[List[Any]] = None
 
 
 @dataclass
@@ -247,15 +249,25 @@ def _omegaconf_rule(exc: oc_errors.OmegaConfBaseException) -> str:
             return "unknown key"
     if isinstance(exc, oc_errors.InterpolationResolutionError):
         return f"cannot resolve interpolation ({msg})"
-    m = re.match(r"Value '(.*)' (?:of type '[^']*' )?could not be converted to (\w+)", msg)
+    m = re.match(r"Value '(.*?)' (?:of type '[^']*' )?could not be converted to (\w+)", msg)
     if m:
         what = _ARTICLES.get(m.group(2), m.group(2))
         return f"must be {what} (got {m.group(1)!r})"
-    m = re.match(r"Invalid value '(.*)', expected one of \[(.*)\]", msg)
+    m = re.match(r"Value '(.*?)' is not a valid bool", msg)
+    if m:
+        return f"must be a boolean (true/false) (got {m.group(1)!r})"
+    m = re.match(r"Invalid value '(.*?)', expected one of \[(.*)\]", msg)
     if m:
         return f"must be one of {m.group(2)} (got {m.group(1)!r})"
-    if "cannot be assigned None" in msg or "field cannot be None" in msg.lower():
+    m = re.match(r"Invalid value assigned: (\w+) is not a (ListConfig|DictConfig)", msg)
+    if m:
+        what = "a list" if m.group(2) == "ListConfig" else "a mapping"
+        return f"must be {what} (got {getattr(exc, 'value', None)!r})"
+    if ("cannot be assigned None" in msg or "is not Optional" in msg
+            or "field cannot be None" in msg.lower()):
         return "must not be null"
+    if "does not support deletion" in msg:
+        return "cannot be deleted"
     m = re.match(r"Invalid type assigned: (\w+) is not a subclass of (\w+)", msg)
     if m:
         return f"must be a {m.group(2)} (got a {m.group(1)})"
@@ -341,9 +353,20 @@ def resolve(cfg: DictConfig | Mapping) -> dict:
     """
     if isinstance(cfg, DictConfig):
         keys = [k for k in cfg.keys() if k != "hydra"]
-        target = _find_target(cfg, "")
-        if target and not target.startswith("hydra."):
-            raise ConfigError(target, "_target_ is not allowed (configs are never instantiated)")
+        for k in keys:
+            target = _find_target({k: cfg._get_node(k)}, "")
+            if target:
+                raise ConfigError(target, "_target_ is not allowed (configs are never "
+                                  "instantiated)")
+        planner = cfg._get_node("planner") if "planner" in keys else None
+        if isinstance(planner, DictConfig) and not planner._is_missing() \
+                and not planner._is_none():
+            schema = OmegaConf.get_type(planner)
+            name = planner.get("name")
+            if schema in PLANNER_SCHEMAS.values() and PLANNER_SCHEMAS.get(name) is not schema:
+                chosen = schema.name  # the dataclass default: the selected group option
+                raise ConfigError("planner.name", f"is {name!r} but the selected planner is "
+                                  f"{chosen!r}; choose a planner with planner=<name>")
         try:
             container = {k: OmegaConf.to_container(cfg._get_node(k), resolve=True,
                                                    throw_on_missing=True, enum_to_str=True)
@@ -460,8 +483,14 @@ def validate(config: dict) -> None:
         seen = {}
         for i, p in enumerate(pos):
             key = f"scenario.beacons.positions[{i}]"
-            if len(p) != 2:
-                raise ConfigError(key, f"must be [x, y] (got {len(p)} values)")
+            if not isinstance(p, (list, tuple)) or len(p) != 2:
+                raise ConfigError(key, f"must be [x, y] (got {p!r})")
+            try:
+                if any(isinstance(v, bool) for v in p):
+                    raise TypeError
+                p = pos[i] = [float(v) for v in p]
+            except (TypeError, ValueError):
+                raise ConfigError(key, f"must be two numbers [x, y] (got {p!r})") from None
             if not all(math.isfinite(v) for v in p):
                 raise ConfigError(key, f"must be finite (got {p!r})")
             if tuple(p) in seen:
@@ -657,6 +686,7 @@ def precheck(argv: list[str]) -> list[dict]:
     run). Raises :class:`ConfigError` for the first bad cell, naming the key; its
     ``overrides`` attribute lists that cell's overrides.
     """
+    from hydra._internal.config_loader_impl import ConfigLoaderImpl
     from hydra._internal.core_plugins.basic_sweeper import BasicSweeper
     from hydra.core.hydra_config import HydraConfig
     from hydra.core.override_parser.overrides_parser import OverridesParser
@@ -702,11 +732,16 @@ def precheck(argv: list[str]) -> list[dict]:
             cells = [overrides]
         else:
             try:
-                base = composer.compose(config_name, overrides, RunMode.MULTIRUN)
+                ConfigLoaderImpl.validate_sweep_overrides_legal(parsed, RunMode.MULTIRUN, True)
+                if base is None:
+                    base = composer.compose(config_name, overrides, RunMode.MULTIRUN)
             except Exception as exc:  # noqa: BLE001 - every Hydra failure becomes one line
                 raise _translate_hydra(exc, overrides) from None
+            # as Hydra.multirun + BasicSweeper.sweep: the sweeper's params, then the task
+            # overrides (a same-key override replaces the param); hydra.* overrides are
+            # prepended to every cell (ConfigLoaderImpl.load_sweep_config)
             params = base.hydra.sweeper.get("params") or {}
-            lines = [f"{k}={v}" for k, v in params.items()] + overrides
+            lines = [f"{k}={v}" for k, v in params.items()] + list(base.hydra.overrides.task)
             try:
                 swept = parser.parse_overrides(lines)
                 batches = BasicSweeper.split_arguments(swept, None)[0]
@@ -715,10 +750,25 @@ def precheck(argv: list[str]) -> list[dict]:
             hydra_overrides = list(base.hydra.overrides.hydra)
             cells = [hydra_overrides + list(batch) for batch in batches]
 
+        # Compose once per distinct set of group overrides, then apply each cell's value
+        # overrides with Hydra's own function, as its config loader does after composing the
+        # defaults list: the same config as one full compose per cell, ~20x faster.
+        repo = composer.hydra.config_loader.repository
+        bases: dict = {}
         results = []
         for cell in cells:
             try:
-                cfg = composer.compose(config_name, cell, RunMode.RUN)
+                parsed_cell = parser.parse_overrides(cell)
+                groups, values = [], []
+                for o in parsed_cell:
+                    is_dict = isinstance(o.value(), dict)
+                    (values if is_dict or not repo.group_exists(o.key_or_group)
+                     else groups).append(o)
+                key = tuple(o.input_line for o in groups)
+                if key not in bases:
+                    bases[key] = composer.compose(config_name, list(key), RunMode.RUN)
+                cfg = copy.deepcopy(bases[key])
+                ConfigLoaderImpl._apply_overrides_to_config(values, cfg)
             except Exception as exc:  # noqa: BLE001
                 err = _translate_hydra(exc, cell)
                 raise ConfigError(err.key, err.rule, cell) from None

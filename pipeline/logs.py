@@ -37,6 +37,8 @@ from typing import Any
 import numpy as np
 from google.protobuf import descriptor_pb2, descriptor_pool, message_factory
 from google.protobuf.message import DecodeError
+from mcap.data_stream import ReadDataStream
+from mcap.opcode import Opcode
 from mcap.records import Channel, Chunk, Footer, Metadata, Schema, Statistics
 from mcap.well_known import MessageEncoding, SchemaEncoding
 from mcap.writer import CompressionType, Writer
@@ -111,15 +113,15 @@ STEP_FIELDS: tuple[tuple[str, int, int, bool, str], ...] = (
     ("truth", 3, _F.TYPE_DOUBLE, True, "true state x, y (km), phi (rad); 3 values"),
     ("estimate", 4, _F.TYPE_DOUBLE, True, "xhat k|k: x, y (km), phi (rad); 3 values"),
     ("covariance", 5, _F.TYPE_DOUBLE, True, "P k|k row-major, 9 values (km^2, km rad, rad^2)"),
-    ("omega", 6, _F.TYPE_DOUBLE, False, "turn rate decided at k, applied from k to k+1, rad/s"),
+    ("omega", 6, _F.TYPE_DOUBLE, False, "turn rate applied from k to k+1, rad/s"),
     ("bearings", 7, _F.TYPE_DOUBLE, True,
-     "measured bearing per beacon, rad, relative to heading; NaN where not heard"),
+     "bearing per beacon, rad, relative to heading; NaN if not heard"),
     ("heard", 8, _F.TYPE_BOOL, True, "whether each beacon was heard at step k"),
     ("beacons", 9, _F.TYPE_DOUBLE, True, "beacon positions at k, km: x0, y0, x1, y1, ..."),
     ("objective", 10, _F.TYPE_DOUBLE, False, "cost of the branch the planner chose at k"),
     ("decision_time_s", 11, _F.TYPE_DOUBLE, False, "wall time of the decision at k, s"),
     ("plan", 12, _F.TYPE_DOUBLE, True,
-     "predicted waypoints of the chosen branch, km: x0, y0, x1, y1, ..."),
+     "chosen branch's predicted waypoints, km: x0, y0, x1, ..."),
 )
 _REPEATED = tuple(name for name, _, _, rep, _ in STEP_FIELDS if rep)
 _SINGULAR = tuple(name for name, _, _, rep, _ in STEP_FIELDS if not rep)
@@ -303,6 +305,9 @@ def write_run(path, arrays: Mapping[str, Any], *, config: Mapping, seed: int, ru
                 tz, tw = (v.tolist() for v in _yaw_quaternion(a["truth"][:, 2]))
                 ez, ew = (v.tolist() for v in _yaw_quaternion(a["estimate"][:, 2]))
                 beacon_xy = a["beacons"].tolist()
+                # A failed run's poses turn NaN after the fault: viewers get no pose then.
+                pose_ok = np.stack([np.isfinite(a["truth"]).all(axis=1),
+                                    np.isfinite(a["estimate"]).all(axis=1)], axis=1).tolist()
             add = writer.add_message
             for k in range(n):
                 ns = times[k]
@@ -312,18 +317,20 @@ def write_run(path, arrays: Mapping[str, Any], *, config: Mapping, seed: int, ru
                 if not extras:
                     continue
                 stamp = {"seconds": ns // 1_000_000_000, "nanos": ns % 1_000_000_000}
-                x, y, _ = cols["truth"][k]
-                msg = PoseInFrame(timestamp=stamp, frame_id=FRAME_ID, pose={
-                    "position": {"x": x, "y": y, "z": 0.0},
-                    "orientation": {"x": 0.0, "y": 0.0, "z": tz[k], "w": tw[k]}})
-                add(channel_id=truth_ch, log_time=ns, publish_time=ns, sequence=k,
-                    data=msg.SerializeToString())
-                x, y, _ = cols["estimate"][k]
-                msg = PoseInFrame(timestamp=stamp, frame_id=FRAME_ID, pose={
-                    "position": {"x": x, "y": y, "z": 0.0},
-                    "orientation": {"x": 0.0, "y": 0.0, "z": ez[k], "w": ew[k]}})
-                add(channel_id=est_ch, log_time=ns, publish_time=ns, sequence=k,
-                    data=msg.SerializeToString())
+                if pose_ok[k][0]:
+                    x, y, _ = cols["truth"][k]
+                    msg = PoseInFrame(timestamp=stamp, frame_id=FRAME_ID, pose={
+                        "position": {"x": x, "y": y, "z": 0.0},
+                        "orientation": {"x": 0.0, "y": 0.0, "z": tz[k], "w": tw[k]}})
+                    add(channel_id=truth_ch, log_time=ns, publish_time=ns, sequence=k,
+                        data=msg.SerializeToString())
+                if pose_ok[k][1]:
+                    x, y, _ = cols["estimate"][k]
+                    msg = PoseInFrame(timestamp=stamp, frame_id=FRAME_ID, pose={
+                        "position": {"x": x, "y": y, "z": 0.0},
+                        "orientation": {"x": 0.0, "y": 0.0, "z": ez[k], "w": ew[k]}})
+                    add(channel_id=est_ch, log_time=ns, publish_time=ns, sequence=k,
+                        data=msg.SerializeToString())
                 msg = PosesInFrame(timestamp=stamp, frame_id=FRAME_ID, poses=[
                     {"position": {"x": bx, "y": by, "z": 0.0}, "orientation": {"w": 1.0}}
                     for bx, by in beacon_xy[k]])
@@ -406,7 +413,7 @@ class RunLog:
     metadata: dict[str, str] = field(default_factory=dict, repr=False)
 
 
-_OP_HEADER, _OP_FOOTER, _OP_SCHEMA, _OP_CHANNEL, _OP_MESSAGE, _OP_CHUNK = 1, 2, 3, 4, 5, 6
+_OP_FOOTER, _OP_SCHEMA, _OP_CHANNEL, _OP_MESSAGE, _OP_CHUNK = 2, 3, 4, 5, 6
 _OP_STATISTICS, _OP_METADATA, _OP_DATA_END = 0x0B, 0x0C, 0x0F
 _U8_Q = struct.Struct("<BQ")
 _MSG_HEAD = struct.Struct("<BQHIQ")  # opcode, length, channel id, sequence, log_time
@@ -418,8 +425,6 @@ _STEP_CLASSES: dict[bytes, Any] = {}
 
 
 def _parse(cls, body: bytes | memoryview, *args):
-    from mcap.data_stream import ReadDataStream
-
     return cls.read(ReadDataStream(io.BytesIO(body)), *args)
 
 
@@ -434,8 +439,6 @@ class _Scan:
         self.problems: list[str] = []
         self.complete = False
         self.statistics: Statistics | None = None
-        self.n_chunks = 0
-        self.bad_chunks = 0
 
     def problem(self, text: str) -> None:
         if text not in self.problems:
@@ -446,10 +449,10 @@ def _decompress(chunk: Chunk) -> bytes:
     if chunk.compression == "zstd":
         if zstandard is None:
             raise ValueError("zstandard is not installed")
-        # The size bound comes from the (unverified) chunk header: never let a corrupted
-        # header ask for more than the record could plausibly expand to.
+        # The size comes from the chunk header, which no CRC covers: a corrupted one must
+        # not make zstd allocate gigabytes (our chunks are 32 KiB).
         limit = chunk.uncompressed_size
-        if limit > 64 * len(chunk.data) + (1 << 20):
+        if limit > 1 << 30:
             raise ValueError(f"implausible uncompressed size {limit}")
         data = zstandard.ZstdDecompressor().decompress(chunk.data, max_output_size=limit)
     elif chunk.compression == "lz4":
@@ -520,17 +523,15 @@ def _scan_file(data: bytes) -> _Scan:
         opcode, length = _U8_Q.unpack_from(data, pos)
         stop = pos + 9 + length
         if stop > size:
-            scan.problem(f"truncated at byte {size} (record of opcode 0x{opcode:02x} at "
-                         f"byte {pos} needs {length} bytes)")
+            scan.problem(f"truncated at byte {size} ({_opname(opcode)} record at byte {pos} "
+                         f"needs {length} bytes, {size - pos - 9} remain)")
             return scan
         body = view[pos + 9:stop]
         try:
             if opcode == _OP_CHUNK:
-                scan.n_chunks += 1
                 try:
                     _scan_chunk(_decompress(_parse(Chunk, body)), scan)
                 except Exception as exc:  # noqa: BLE001 - any bad byte in a chunk
-                    scan.bad_chunks += 1
                     scan.problem(f"corrupt chunk at byte {pos} ({_describe(exc)})")
             elif opcode == _OP_METADATA:
                 record = _parse(Metadata, body)
@@ -568,10 +569,17 @@ def _scan_file(data: bytes) -> _Scan:
                 # MCAP allows private records (opcode >= 0x80); none of ours are.
                 scan.problem(f"unknown record opcode 0x{opcode:02x} at byte {pos}")
         except Exception as exc:  # noqa: BLE001 - a damaged record of any kind
-            scan.problem(f"unreadable record (opcode 0x{opcode:02x}) at byte {pos} "
+            scan.problem(f"unreadable {_opname(opcode)} record at byte {pos} "
                          f"({_describe(exc)})")
             return scan
         pos = stop
+
+
+def _opname(opcode: int) -> str:
+    try:
+        return Opcode(opcode).name.lower()
+    except ValueError:
+        return f"opcode 0x{opcode:02x}"
 
 
 def _describe(exc: BaseException) -> str:
@@ -649,7 +657,8 @@ def read_run(path) -> RunLog:
 
     meta = scan.metadata
     if meta is None:
-        fail(f"no {METADATA_NAME} metadata record" + (f" ({damage_prefix})" if damage_prefix else ""))
+        fail(f"no {METADATA_NAME} metadata record"
+             + (f" ({damage_prefix})" if damage_prefix else ""))
     missing = [key for key in ("config", "seed", "run_index", "model") if key not in meta]
     if missing:
         fail(f"{METADATA_NAME} metadata lacks {missing}")
@@ -668,7 +677,9 @@ def read_run(path) -> RunLog:
 
     step_ids = [cid for cid, ch in scan.channels.items() if ch.topic == STEP_TOPIC]
     if not step_ids:
-        fail(f"no {STEP_TOPIC} channel" + (f" ({damage_prefix})" if damage_prefix else ""))
+        if damage_prefix:
+            fail(f"no {STEP_TOPIC} data recoverable ({damage_prefix})")
+        fail(f"no {STEP_TOPIC} channel")
     step_channel = scan.channels[step_ids[0]]
     schema = scan.schemas.get(step_channel.schema_id)
     if (schema is None or schema.name != "aoa_ipp.Step"

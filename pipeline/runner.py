@@ -30,8 +30,10 @@ marked failed. :attr:`CellResult.failed` > 0 makes ``aoa-run`` exit with status 
 
 Testing hook: the environment variable ``AOA_IPP_INJECT_FAULT`` (read by the worker) is a
 comma-separated list of ``raise@<run>`` (the simulation of that run raises
-``RuntimeError``) and ``exit@<run>`` (the worker process that simulates that run calls
-``os._exit(1)`` before simulating its batch). Example: ``AOA_IPP_INJECT_FAULT=raise@3,exit@5``.
+``RuntimeError``), ``exit@<run>`` (the worker process that simulates that run calls
+``os._exit(1)`` before simulating its batch) and ``hang@<run>`` (that worker sleeps until
+it is killed — lets a test kill ``aoa-run`` at a known point). Example:
+``AOA_IPP_INJECT_FAULT=raise@3,exit@5``. Never set it outside tests.
 
 Nothing scientific is computed here.
 """
@@ -72,6 +74,10 @@ MP_START_METHOD = "spawn"
 
 class CellConflict(Exception):
     """A cell directory that holds runs of another resolved config (never mixed)."""
+
+
+class RunnerError(RuntimeError):
+    """The executor could not be started (e.g. no Dask scheduler at runner.address)."""
 
 
 # ----------------------------------------------------------------------------- helpers
@@ -150,16 +156,18 @@ def parse_faults(spec: str | None) -> dict[int, str]:
     """Parse ``AOA_IPP_INJECT_FAULT`` (e.g. ``"raise@3,exit@5"``) to ``{run: kind}``.
 
     A testing hook only. ``raise@i``: simulating run i raises RuntimeError; ``exit@i``: the
-    worker that simulates run i's batch calls ``os._exit(1)``. Raises ValueError on syntax.
+    worker that simulates run i's batch calls ``os._exit(1)``; ``hang@i``: that worker
+    sleeps until killed. Raises ValueError on syntax.
     """
     faults: dict[int, str] = {}
     for item in (spec or "").split(","):
         item = item.strip()
         if not item:
             continue
-        m = re.fullmatch(r"(raise|exit)@(\d+)", item)
+        m = re.fullmatch(r"(raise|exit|hang)@(\d+)", item)
         if not m:
-            raise ValueError(f"{FAULT_ENV}: expected items like raise@3 or exit@5, got {item!r}")
+            raise ValueError(f"{FAULT_ENV}: expected items like raise@3, exit@5 or hang@7 "
+                             f"(got {item!r})")
         faults[int(m.group(2))] = m.group(1)
     return faults
 
@@ -210,6 +218,9 @@ def run_batch(config: dict, cell_dir: str, runs: list[int]) -> list[tuple[int, d
     faults = parse_faults(os.environ.get(FAULT_ENV))
     if any(faults.get(r) == "exit" for r in runs):
         os._exit(1)  # testing hook: the worker dies without a word, like an OOM kill
+    if any(faults.get(r) == "hang" for r in runs):
+        while True:  # testing hook: stuck until killed
+            time.sleep(3600)
 
     cell = Path(cell_dir)
     seed = int(config["seed"])
@@ -473,6 +484,7 @@ class _ExecutorHandle:
     """An executor plus what the runner needs to know about it."""
 
     def __init__(self, runner: dict):
+        check_runner(runner)
         self.kind = runner.get("kind", "local")
         self.client = None
         if self.kind == "local":
@@ -481,21 +493,20 @@ class _ExecutorHandle:
             self.in_flight = self.workers  # one batch per worker: a dead worker names its suspects
             self.executor = self._new_pool()
         elif self.kind == "dask":
-            address = runner.get("address")
-            if not address:
-                raise ValueError("runner.address: required for runner=dask "
-                                 "(the scheduler, e.g. runner.address=tcp://HOST:8786)")
+            address = runner["address"]
             from distributed import Client
 
-            self.client = Client(address, timeout=30, set_as_default=False)
+            try:
+                self.client = Client(address, timeout=30, set_as_default=False)
+            except (OSError, TimeoutError) as exc:
+                raise RunnerError(f"runner.address: no Dask scheduler reachable at {address} "
+                                  f"({type(exc).__name__}: {' '.join(str(exc).split())})") from None
             threads = sum(self.client.nthreads().values()) or 1
             self.workers = int(threads)
             self.recreatable = False  # Dask reschedules a dead worker's task itself
             self.in_flight = 2 * self.workers
             # pure=False: a re-submitted batch gets a new key instead of a cached result
             self.executor = self.client.get_executor(pure=False)
-        else:
-            raise ValueError(f"runner.kind: must be local or dask, got {self.kind!r}")
 
     def _new_pool(self):
         _limit_worker_threads()
@@ -508,11 +519,27 @@ class _ExecutorHandle:
 
     def close(self) -> None:
         try:
-            self.executor.shutdown(wait=True, cancel_futures=True)
+            if self.client is None:
+                self.executor.shutdown(wait=True, cancel_futures=True)
+            else:  # ClientExecutor.shutdown has no cancel_futures; closing the client cancels
+                self.executor.shutdown(wait=False)
         finally:
             if self.client is not None:
                 self.client.close()
                 self.client = None
+
+
+def check_runner(runner: dict) -> None:
+    """Raise ValueError (``"runner.<key>: <rule>"``) for runner settings no executor accepts.
+
+    The schema checks types and ranges; this adds what depends on ``kind``.
+    """
+    kind = runner.get("kind", "local")
+    if kind not in ("local", "dask"):
+        raise ValueError(f"runner.kind: must be local or dask (got {kind!r})")
+    if kind == "dask" and not runner.get("address"):
+        raise ValueError("runner.address: required for runner=dask (the scheduler's address, "
+                         "e.g. runner.address=tcp://HOST:8786)")
 
 
 def _executor_key(runner: dict) -> tuple:
@@ -607,13 +634,15 @@ def _new_record(config: dict, config_hash: str, runs: int, previous: dict | None
 
 
 def run_cell(config: dict, cell_dir: str | os.PathLike, *, session: Session | None = None,
-             label: str = "") -> CellResult:
+             label: str = "", overrides: list[str] | None = None) -> CellResult:
     """Run (or resume) the cell of the resolved ``config`` in ``cell_dir``.
 
     ``config`` is the plain dict of :func:`pipeline.config.resolve` (keys scenario, planner,
-    estimator, runner, runs, seed, ...). Raises :class:`CellConflict` for a directory of
-    another config, ValueError for a bad runner setting or fault spec; never raises for a
-    failed run (it is recorded). Prints the cell summary line to stdout at the end.
+    estimator, runner, runs, seed, ...); ``overrides`` (the Hydra task overrides, if any) are
+    recorded in cell.json. Raises :class:`CellConflict` for a directory of another config,
+    ValueError for a bad runner setting or fault spec, :class:`RunnerError` when the
+    executor cannot start — all before any file is written; never raises for a failed run
+    (it is recorded). Prints the cell summary line to stdout at the end.
     """
     from pipeline.config import config_hash as _hash
 
@@ -621,14 +650,18 @@ def run_cell(config: dict, cell_dir: str | os.PathLike, *, session: Session | No
     session = session or Session()
     t0 = time.monotonic()
     cell = Path(cell_dir)
-    cell.mkdir(parents=True, exist_ok=True)
     runner = dict(config.get("runner") or {})
     runs = int(config["runs"])
+    check_runner(runner)
     parse_faults(os.environ.get(FAULT_ENV))  # fail early on a malformed testing hook
     chash = _hash(config)
 
+    cell.mkdir(parents=True, exist_ok=True)
     plan = plan_cell(cell, chash, runs)
+    handle = session.executor(runner) if plan.todo else None
     record = _new_record(config, chash, runs, plan.previous)
+    if overrides is not None:
+        record["overrides"] = list(overrides)
     status: dict[int, dict] = dict(plan.keep)
     for r in plan.todo:
         status[r] = _status("pending", r)
@@ -648,7 +681,6 @@ def run_cell(config: dict, cell_dir: str | os.PathLike, *, session: Session | No
     interrupted = True
     try:
         if plan.todo:
-            handle = session.executor(runner)
             batch_size = int(runner.get("batch_size") or 10)
             for res in _execute(handle, config, cell, batches(plan.todo, batch_size), progress):
                 status.update(res)
@@ -657,8 +689,7 @@ def run_cell(config: dict, cell_dir: str | os.PathLike, *, session: Session | No
         interrupted = False
     finally:
         # on Ctrl-C or a crash the record stays consistent: unfinished runs are "pending"
-        failed_now = [r for r in plan.todo if status[r]["status"] == "failed"]
-        sess_rec["failed"] = len(failed_now)
+        sess_rec["failed"] = sum(1 for r in plan.todo if status[r]["status"] == "failed")
         done_all = all(status[r]["status"] != "pending" for r in range(runs))
         save(finished=done_all and not interrupted)
         progress.end_cell()
@@ -701,6 +732,18 @@ def _execute(handle: _ExecutorHandle, config: dict, cell: Path, todo: list[list[
     def submit(batch: list[int], isolated: bool) -> None:
         in_flight[handle.executor.submit(run_batch, config, cell_s, batch)] = (batch, isolated)
 
+    def lost(batch: list[int], exc: BaseException) -> dict[int, dict]:
+        msg = (f"worker process died while simulating runs {batch[0]}-{batch[-1]} "
+               f"({type(exc).__name__})")
+        progress.advance(0, len(batch))
+        return {r: _status("failed", r, msg) for r in batch}
+
+    def finished(results) -> dict[int, dict]:
+        res = {int(r): st for r, st in results}
+        n_fail = sum(1 for st in res.values() if st["status"] != "ok")
+        progress.advance(len(res) - n_fail, n_fail)
+        return res
+
     while queue or suspects or in_flight:
         if suspects:
             if not in_flight:
@@ -709,42 +752,37 @@ def _execute(handle: _ExecutorHandle, config: dict, cell: Path, todo: list[list[
             while queue and len(in_flight) < handle.in_flight:
                 submit(queue.popleft(), False)
         done, _ = cf.wait(list(in_flight), return_when=cf.FIRST_COMPLETED)
-        broken = False
+        broken: list[tuple[list[int], bool, BaseException]] = []
         for fut in done:
             batch, isolated = in_flight.pop(fut)
             try:
                 results = fut.result()
             except cf.BrokenExecutor as exc:
-                broken = True
-                if isolated or not handle.recreatable:
-                    msg = (f"worker process died while simulating runs {batch[0]}-{batch[-1]} "
-                           f"({type(exc).__name__}: {exc})")
-                    res = {r: _status("failed", r, msg) for r in batch}
-                    progress.advance(0, len(batch))
-                    yield res
-                else:
-                    suspects.append(batch)
+                broken.append((batch, isolated, exc))
                 continue
             except Exception as exc:  # noqa: BLE001 — infrastructure (Dask KilledWorker, pickling, ...)
-                msg = f"batch of runs {batch[0]}-{batch[-1]} lost: {_one_line(exc)}"
                 progress.advance(0, len(batch))
+                msg = f"batch of runs {batch[0]}-{batch[-1]} lost: {_one_line(exc)}"
                 yield {r: _status("failed", r, msg) for r in batch}
                 continue
-            res = {int(r): st for r, st in results}
-            n_fail = sum(1 for st in res.values() if st["status"] != "ok")
-            progress.advance(len(res) - n_fail, n_fail)
-            yield res
-        if broken and handle.recreatable:
-            # the other futures of the dead pool fail too; collect them, then start afresh
+            yield finished(results)
+        if not broken:
+            continue
+        if handle.recreatable:
+            # every other future of the dead pool fails too: collect them all
             for fut in list(in_flight):
                 batch, isolated = in_flight.pop(fut)
                 try:
                     results = fut.result()
-                except Exception:  # noqa: BLE001
-                    suspects.append(batch)
+                except Exception as exc:  # noqa: BLE001
+                    broken.append((batch, isolated, exc))
                     continue
-                res = {int(r): st for r, st in results}
-                n_fail = sum(1 for st in res.values() if st["status"] != "ok")
-                progress.advance(len(res) - n_fail, n_fail)
-                yield res
+                yield finished(results)
             handle.recreate()
+        if len(broken) == 1 or not handle.recreatable:
+            # alone in flight (or Dask, which already retried elsewhere): the culprit
+            for batch, _, exc in broken:
+                yield lost(batch, exc)
+        else:
+            for batch, _, _ in broken:
+                suspects.append(batch)

@@ -12,9 +12,27 @@ from aoa_ipp.model import ModelParams
 from aoa_ipp.objectives import det3, score
 from aoa_ipp.planners import make_planner
 from aoa_ipp.planners.base import Belief
+from aoa_ipp.planners import lsla as lsla_module
 from aoa_ipp.planners.lsla import LSLA
+from aoa_ipp.planners.lsla_kernel import HAVE_NUMBA
 
 MODEL = ModelParams()
+BACKENDS = ["numpy"] + (["numba"] if HAVE_NUMBA else [])
+
+
+@pytest.fixture(autouse=True, params=BACKENDS)
+def backend(request, monkeypatch):
+    """Every test runs with the numpy reference backend and with the compiled kernel."""
+    base = lsla_module.LSLA
+
+    class Backend(base):
+        def __init__(self, *args, **kwargs):
+            kwargs.setdefault("backend", request.param)
+            super().__init__(*args, **kwargs)
+
+    monkeypatch.setattr(lsla_module, "LSLA", Backend)
+    monkeypatch.setitem(globals(), "LSLA", Backend)
+    return request.param
 UKF = U.UKFParams()
 
 
@@ -293,11 +311,12 @@ def test_run_alone_equals_run_in_batch(l, m, objective):
 def test_params_and_factory():
     p = LSLA(4, 7, "trace", "leaf", True)
     assert p.name == "lsla" and p.plan_points == 4
-    assert p.params() == {"l": 4, "m": 7, "objective": "trace", "branch": "leaf", "predict_beacons": True}
+    assert p.params() == {"l": 4, "m": 7, "objective": "trace", "branch": "leaf", "predict_beacons": True,
+                          "backend": p.backend}
     q = make_planner("lsla", **p.params())
     assert isinstance(q, LSLA) and q.params() == p.params()
     assert LSLA().params() == {"l": 3, "m": 3, "objective": "posterior", "branch": "all",
-                               "predict_beacons": False}
+                               "predict_beacons": False, "backend": LSLA().backend}
 
 
 @pytest.mark.parametrize("kwargs", [

@@ -4,6 +4,7 @@ import pytest
 
 from aoa_ipp import ukf as U
 from aoa_ipp.model import ModelParams, distances
+from aoa_ipp.objectives import det3
 from aoa_ipp.planners.lsla_kernel import HAVE_NUMBA, expand_level
 
 pytestmark = pytest.mark.skipif(not HAVE_NUMBA, reason="numba not installed")
@@ -18,11 +19,11 @@ def reference(mean, cov, omegas, beacons, heard, per_run, model, ukf):
     return mp, pp, pu, near
 
 
-def kernel(mean, cov, omegas, beacons, heard, per_run, model, ukf, need_update=True):
+def kernel(mean, cov, omegas, beacons, heard, per_run, model, ukf, need_update=True, store_cov=True):
     wm, wc = ukf.weights
     return expand_level(mean, cov, omegas, beacons, heard, per_run, model.V, model.T,
                         np.diag(model.Q).copy(), model.sigma2, model.sigma2_min, wm, wc, ukf.lam,
-                        ukf.redraw, need_update)
+                        ukf.redraw, need_update, store_cov)
 
 
 def random_case(rng, runs, per_run, n_beacons):
@@ -47,12 +48,23 @@ def test_kernel_equals_numpy_ukf(redraw, n_beacons):
         omegas = np.linspace(-model.omega_max, model.omega_max, 5)
         got = kernel(mean, cov, omegas, beacons, heard, 6, model, ukf)
         want = reference(mean, cov, omegas, beacons, heard, 6, model, ukf)
-        np.testing.assert_array_equal(got[0], want[0])  # predicted means: same operations
-        np.testing.assert_allclose(got[1], want[1], rtol=0, atol=1e-15 * np.abs(want[1]).max())
+        # predicted means: the kernel forms cos/sin(phi + T w / 2) by the addition formula
+        np.testing.assert_allclose(got[0], want[0], rtol=0, atol=4e-15)
+        np.testing.assert_allclose(got[1], want[1], rtol=0, atol=1e-14 * np.abs(want[1]).max())
         scale = np.abs(want[2]).max(axis=(-1, -2), keepdims=True)
         np.testing.assert_allclose(got[2], want[2], rtol=0, atol=1e-12 * scale.max())
         assert np.all(np.abs(got[2] - want[2]) <= 1e-12 * scale)
-        np.testing.assert_array_equal(got[3], want[3])
+        np.testing.assert_allclose(got[3], want[3], rtol=0, atol=4e-15)
+        np.testing.assert_allclose(got[4], det3(want[1]), rtol=1e-12)
+        np.testing.assert_allclose(got[5], det3(want[2]), rtol=1e-10)
+        np.testing.assert_allclose(got[6], np.trace(want[2], axis1=-2, axis2=-1), rtol=1e-12)
+        assert np.array_equal(got[7], U.cholesky3(want[1])[1])
+        assert np.array_equal(got[8], U.cholesky3(want[2])[1])
+        # without stored covariances the summaries are the same, bit for bit
+        lean = kernel(mean, cov, omegas, beacons, heard, 6, model, ukf, store_cov=False)
+        assert lean[1].shape[0] == 0 and lean[2].shape[0] == 0
+        for a, b in zip(lean[3:], got[3:]):
+            assert np.array_equal(a, b)
 
 
 def test_non_positive_definite_parent_gives_nan_children():
@@ -62,6 +74,7 @@ def test_non_positive_definite_parent_gives_nan_children():
     beacons = np.array([[[3.0, 1.0], [0.0, 4.0]]])
     got = kernel(mean, cov, np.array([-0.1, 0.0, 0.1]), beacons, np.ones((1, 2), bool), 2, model, ukf)
     assert np.all(np.isfinite(got[2][0])) and np.all(np.isnan(got[2][1]))
+    assert got[8][0].all() and not got[8][1].any() and not got[7][1].any()
 
 
 def test_no_beacon_heard_is_prediction_only():
@@ -72,3 +85,6 @@ def test_no_beacon_heard_is_prediction_only():
     got = kernel(mean, cov, np.array([0.05]), beacons, np.zeros((1, 1), bool), 1, model, ukf)
     np.testing.assert_allclose(got[2], got[1], rtol=1e-14)
     assert np.isinf(got[3]).all()
+    skipped = kernel(mean, cov, np.array([0.05]), beacons, np.zeros((1, 1), bool), 1, model, ukf,
+                     need_update=False)
+    assert np.isnan(skipped[5]).all() and not skipped[8].any() and skipped[7].all()

@@ -103,30 +103,23 @@ def test_bootstrap_replicates_equal_direct_resampling():
     np.testing.assert_array_equal(reps, M.bootstrap_objective(e, n_boot=20, seed=11, chunk=7))
 
 
-def test_jackknife_equals_leave_one_out_loop():
-    rng = np.random.default_rng(8)
-    e = rng.normal(size=(12, 4, 3)) + 5.0
-    loop = np.stack([M.actual_objective(np.delete(e, i, axis=0)) for i in range(12)])
-    np.testing.assert_allclose(M.jackknife_objective(e), loop, rtol=1e-9)
-
-
 def test_bootstrap_interval_coverage():
-    """The BCa interval of the average objective covers E[A] about 95 % of the time
-    (the plain percentile interval covers about 87 % here; see bca_interval)."""
+    """The log-basic interval of the average objective covers the true det about 95 % of
+    the time (the plain percentile interval covers about 88 % here; see log_basic_interval)."""
     rng = np.random.default_rng(4)
     N, K1, reps = 100, 8, 200
     Sigma = np.diag([1.0, 0.5, 0.2])
     t = np.arange(K1, dtype=float)
-    truth_value = np.linalg.det(Sigma) * (N - 2) * (N - 3) / (N - 1) ** 2  # E det(S)
+    truth_value = np.linalg.det(Sigma)
     chol = np.linalg.cholesky(Sigma)
     hits = 0
     for r in range(reps):
         e = rng.normal(size=(N, K1, 3)) @ chol.T
-        br = M.bootstrap(e, t, window_s=4.0, n_boot=400, seed=r)
+        br = M.bootstrap(e, t, window_s=2.0, n_boot=400, seed=r)
         lo, hi = br.avg_objective_ci
         hits += lo <= truth_value <= hi
     coverage = hits / reps
-    assert 0.88 <= coverage <= 0.99, coverage
+    assert 0.89 <= coverage <= 0.99, coverage
 
 
 def test_nees_matches_loop_and_consistent_filter_in_band():

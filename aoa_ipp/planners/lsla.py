@@ -34,11 +34,13 @@ import numpy as np
 
 from .. import ukf as ukf_mod
 from ..model import ModelParams, distances
-from ..objectives import OBJECTIVES, score
+from ..objectives import OBJECTIVES, det3, score, trace3
 from ..ukf import UKFParams
 from .base import Belief, Decision, Planner
+from .lsla_kernel import HAVE_NUMBA, expand_level
 
 BRANCH_MODES = ("all", "leaf")
+BACKENDS = ("auto", "numba", "numpy")
 
 
 def _check_int(name: str, value, minimum: int) -> int:
@@ -60,12 +62,16 @@ class LSLA(Planner):
     branch : ``"all"`` (sum of node objectives along the branch) or ``"leaf"``.
     predict_beacons : if True (beyond the paper), beacons at depth j are placed at
         ``beacons + j * T * beacon_velocity``; if False (the paper) they stay where they are.
+    backend : how a tree level is evaluated: ``"numba"`` (compiled node-by-node kernel,
+        :mod:`aoa_ipp.planners.lsla_kernel`), ``"numpy"`` (the batched :mod:`aoa_ipp.ukf`
+        reference), or ``"auto"`` (numba when installed). Both compute the same UKF; the
+        kernel's updated covariances agree with numpy's to ~1e-14 relative.
     """
 
     name = "lsla"
 
     def __init__(self, l: int = 3, m: int = 3, objective: str = "posterior", branch: str = "all",
-                 predict_beacons: bool = False):
+                 predict_beacons: bool = False, backend: str = "auto"):
         self.l = _check_int("l", l, 1)
         self.m = _check_int("m", m, 2)
         if objective not in OBJECTIVES:
@@ -78,10 +84,15 @@ class LSLA(Planner):
         self.branch = branch
         self.predict_beacons = bool(predict_beacons)
         self.plan_points = self.l
+        if backend not in BACKENDS:
+            raise ValueError(f"LSLA.backend must be one of {BACKENDS}, got {backend!r}")
+        if backend == "numba" and not HAVE_NUMBA:
+            raise ValueError("LSLA.backend='numba' needs the numba package")
+        self.backend = "numba" if backend == "auto" and HAVE_NUMBA else ("numpy" if backend == "auto" else backend)
 
     def params(self) -> dict:
         return {"l": self.l, "m": self.m, "objective": self.objective, "branch": self.branch,
-                "predict_beacons": self.predict_beacons}
+                "predict_beacons": self.predict_beacons, "backend": self.backend}
 
     def __repr__(self) -> str:
         return "LSLA(" + ", ".join(f"{k}={v!r}" for k, v in self.params().items()) + ")"
@@ -89,6 +100,61 @@ class LSLA(Planner):
     def turn_rates(self, model: ModelParams) -> np.ndarray:
         """The m candidate turn rates of every node, shape (m,)."""
         return np.linspace(-model.omega_max, model.omega_max, self.m)
+
+    def _expand(self, mean, cov, omegas, beacons, heard, need_update, keep_cov, model, ukf):
+        """Evaluate the m children of every node of a level.
+
+        mean (N, P, 3), cov (N, P, 3, 3) of the P parents per run; beacons (N, B, 2) and heard
+        (N, B) for this depth. Returns a dict of (N, P, m, ...) arrays: ``mean`` (predicted),
+        ``cov`` (updated covariance, only with ``keep_cov``: the children's parents),
+        ``clearance`` (distance to the nearest heard beacon), ``det_pred``, ``det_upd``,
+        ``tr_upd``, ``pd_pred``, ``pd_upd`` (positive definiteness of the predicted and
+        updated covariances).
+        """
+        n, P = mean.shape[:2]
+        m = omegas.shape[0]
+        if self.backend == "numba":
+            wm, wc = ukf.weights
+            out = expand_level(
+                np.ascontiguousarray(mean.reshape(n * P, 3)),
+                np.ascontiguousarray(cov.reshape(n * P, 3, 3)), omegas,
+                np.ascontiguousarray(beacons), np.ascontiguousarray(heard), P,
+                model.V, model.T, np.diag(model.Q).copy(), model.sigma2, model.sigma2_min,
+                wm, wc, ukf.lam, ukf.redraw, need_update, keep_cov)
+            names = ("mean", "p_pred", "cov", "clearance", "det_pred", "det_upd", "tr_upd",
+                     "pd_pred", "pd_upd")
+            res = {k: v.reshape((n, P, m) + v.shape[2:]) for k, v in zip(names, out)
+                   if k not in ("p_pred", "cov") or keep_cov}
+            res.pop("p_pred", None)
+            return res
+        heard_nodes = heard[:, None, None, :]  # (N, 1 parent axis, 1 child axis, B)
+        bj = beacons[:, None, None, :, :]
+        m_pred, p_pred, points = ukf_mod.predict(mean[:, :, None, :], cov[:, :, None, :, :],
+                                                 omegas, model, ukf, check=False)
+        res = {"mean": m_pred,
+               "clearance": np.where(heard_nodes, distances(m_pred, bj), np.inf).min(axis=-1, initial=np.inf),
+               "det_pred": det3(p_pred), "pd_pred": ukf_mod.cholesky3(p_pred)[1]}
+        if need_update:
+            p_upd = ukf_mod.covariance_update(m_pred, p_pred, heard_nodes, bj, model, ukf,
+                                              points=points, check=False)
+            res.update(det_upd=det3(p_upd), tr_upd=trace3(p_upd), pd_upd=ukf_mod.cholesky3(p_upd)[1])
+            if keep_cov:
+                res["cov"] = p_upd
+        else:
+            shape = m_pred.shape[:-1]
+            res.update(det_upd=np.full(shape, np.nan), tr_upd=np.full(shape, np.nan),
+                       pd_upd=np.zeros(shape, dtype=bool))
+        return res
+
+    def _node_objective(self, level) -> np.ndarray:
+        """Objective of every child of a level (N, P, m); +inf where the scored covariance is
+        not positive definite (such a node is infeasible)."""
+        if self.objective == "predicted":
+            return np.where(level["pd_pred"], level["det_pred"], np.inf)
+        value = {"posterior": level["det_upd"], "trace": level["tr_upd"]}.get(self.objective)
+        if value is None:  # logdet
+            value = np.log(np.where(level["pd_upd"], level["det_upd"], 1.0))
+        return np.where(level["pd_upd"], value, np.inf)
 
     def _decide(self, state, belief: Belief, model: ModelParams, ukf: UKFParams):
         """Decide for N runs: returns ``(Decision, state)``; see :class:`Decision` for shapes.
@@ -111,7 +177,6 @@ class LSLA(Planner):
         beacons = np.where(heard[..., None], np.asarray(belief.beacons, dtype=float), 0.0)
         if self.predict_beacons:
             velocity = np.where(heard[..., None], np.asarray(belief.beacon_velocity, dtype=float), 0.0)
-        heard_nodes = heard[:, None, None, :]  # (N, 1 parent axis, 1 child axis, B)
         predicted = self.objective == "predicted"
         leaf_only = self.branch == "leaf"
 
@@ -124,29 +189,18 @@ class LSLA(Planner):
         first_objective = None
         for j in range(1, l + 1):
             bj = beacons + (j * model.T) * velocity if self.predict_beacons else beacons
-            bj = bj[:, None, None, :, :]
             # One prediction per level: sigma points drawn once per parent, m turn rates broadcast.
-            m_pred, p_pred, points = ukf_mod.predict(mean[:, :, None, :], cov[:, :, None, :, :],
-                                                     omegas, model, ukf, check=False)
-            if predicted and j == l:
-                p_upd = None  # a leaf's updated covariance is used by nothing
-            else:
-                p_upd = ukf_mod.covariance_update(m_pred, p_pred, heard_nodes, bj, model, ukf,
-                                                  points=points, check=False)
-            scored = p_pred if predicted else p_upd
-            node_obj = score(scored, self.objective)  # (N, P, m)
-            clearance = np.where(heard_nodes, distances(m_pred, bj), np.inf).min(axis=-1, initial=np.inf)
+            need_update = not (predicted and j == l)  # a leaf's update is used by nothing then
+            level = self._expand(mean, cov, omegas, bj, heard, need_update, j < l, model, ukf)
+            node_obj = self._node_objective(level)  # (N, P, m)
+            clearance = level["clearance"]
             node_ok = ~(clearance < model.d_min) & np.isfinite(node_obj)
-            if j == l:
-                # A leaf whose scored covariance is not positive definite is infeasible. An
-                # inner node's broken covariance makes all its descendants NaN (+inf) anyway.
-                node_ok &= ukf_mod.cholesky3(scored)[1]
             size = mean.shape[1] * m
             ok = (ok[:, :, None] & node_ok).reshape(n, size)
             cost = (node_obj if leaf_only else cost[:, :, None] + node_obj).reshape(n, size)
-            mean = m_pred.reshape(n, size, 3)
+            mean = level["mean"].reshape(n, size, 3)
             if j < l:
-                cov = p_upd.reshape(n, size, 3, 3)
+                cov = level["cov"].reshape(n, size, 3, 3)
             level_means.append(mean)
             level_clearance.append(clearance.reshape(n, size))
             if j == 1:

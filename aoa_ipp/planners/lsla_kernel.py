@@ -11,9 +11,12 @@ numpy path is tested to ~1e-12 relative; the numpy path stays the reference
 
 Shapes: mean (M, 3), cov (M, 3, 3), omegas (m,), beacons (N, B, 2) and heard (N, B) for the
 N runs, with parent i belonging to run ``i // parents_per_run``. Outputs: predicted means
-(M, m, 3), predicted covariances (M, m, 3, 3), updated covariances (M, m, 3, 3) and the
-distance to the nearest heard beacon (M, m) (+inf with none heard). A parent whose
-covariance is not positive definite yields NaN children.
+(M, m, 3); predicted and updated covariances (M, m, 3, 3) — only with ``store_cov``, else
+empty (the leaf level needs none); the distance to the nearest heard beacon (M, m) (+inf
+with none heard); and per child (M, m): det of the predicted covariance, det and trace of
+the updated one, and whether each of the two is positive definite (closed-form Cholesky).
+A parent whose covariance is not positive definite yields NaN children, flagged not PD;
+without ``need_update`` the updated quantities are NaN / False.
 """
 from __future__ import annotations
 
@@ -86,17 +89,33 @@ def _sigma(mean, L, pts):
 
 
 @_njit
+def _det3(A):
+    return (A[0, 0] * (A[1, 1] * A[2, 2] - A[1, 2] * A[2, 1])
+            - A[0, 1] * (A[1, 0] * A[2, 2] - A[1, 2] * A[2, 0])
+            + A[0, 2] * (A[1, 0] * A[2, 1] - A[1, 1] * A[2, 0]))
+
+
+@_njit
 def expand_level(mean, cov, omegas, beacons, heard, parents_per_run,
-                 V, T, qdiag, sigma2, sigma2_min, wm, wc, lam, redraw, need_update):
+                 V, T, qdiag, sigma2, sigma2_min, wm, wc, lam, redraw, need_update, store_cov):
     M = mean.shape[0]
     m = omegas.shape[0]
     B = beacons.shape[1]
     n_lam = 3.0 + lam
     nan = math.nan
     m_pred = np.empty((M, m, 3))
-    p_pred = np.empty((M, m, 3, 3))
-    p_upd = np.empty((M, m, 3, 3))
+    Mc = M if store_cov else 0
+    p_pred = np.empty((Mc, m, 3, 3))
+    p_upd = np.empty((Mc, m, 3, 3))
     clearance = np.empty((M, m))
+    det_pred = np.full((M, m), nan)
+    det_upd = np.full((M, m), nan)
+    tr_upd = np.full((M, m), nan)
+    pd_pred = np.zeros((M, m), dtype=np.bool_)
+    pd_upd = np.zeros((M, m), dtype=np.bool_)
+    Pp = np.empty((3, 3))
+    Pu = np.empty((3, 3))
+    Lc = np.empty((3, 3))
     L = np.empty((3, 3))
     pts = np.empty((7, 3))
     prop = np.empty((7, 3))
@@ -110,6 +129,8 @@ def expand_level(mean, cov, omegas, beacons, heard, parents_per_run,
     K = np.empty((3, B))
     KS = np.empty((3, B))
     Pb = np.empty((3, 3))
+    cphi = np.empty(7)
+    sphi = np.empty(7)
     cos_half = np.empty(m)
     sin_half = np.empty(m)
     for j in range(m):
@@ -118,16 +139,21 @@ def expand_level(mean, cov, omegas, beacons, heard, parents_per_run,
     for i in range(M):
         run = i // parents_per_run
         if not _chol3(n_lam, cov[i], L):
-            m_pred[i] = nan; p_pred[i] = nan; p_upd[i] = nan; clearance[i] = nan
+            m_pred[i] = nan; clearance[i] = nan
+            if store_cov:
+                p_pred[i] = nan; p_upd[i] = nan
             continue
         _sigma(mean[i], L, pts)
+        for s in range(7):
+            cphi[s] = math.cos(pts[s, 2])
+            sphi[s] = math.sin(pts[s, 2])
         for j in range(m):
             w = omegas[j]
-            # --- predict: Eq. 1 on every sigma point
+            # --- predict: Eq. 1 on every sigma point; cos/sin(phi + T w / 2) by the addition
+            # formula from per-parent and per-turn-rate values (equal to ~1 ulp)
             for s in range(7):
-                arc = pts[s, 2] + 0.5 * T * w
-                prop[s, 0] = pts[s, 0] + T * V * math.cos(arc)
-                prop[s, 1] = pts[s, 1] + T * V * math.sin(arc)
+                prop[s, 0] = pts[s, 0] + T * V * (cphi[s] * cos_half[j] - sphi[s] * sin_half[j])
+                prop[s, 1] = pts[s, 1] + T * V * (sphi[s] * cos_half[j] + cphi[s] * sin_half[j])
                 prop[s, 2] = _wrap(pts[s, 2] + T * w)
             mx = 0.0; my = 0.0; acc = 0.0
             ref = prop[0, 2]
@@ -152,8 +178,12 @@ def expand_level(mean, cov, omegas, beacons, heard, parents_per_run,
             for a in range(3):
                 for b in range(a, 3):
                     v = 0.5 * (Pb[a, b] + Pb[b, a])
-                    p_pred[i, j, a, b] = v
-                    p_pred[i, j, b, a] = v
+                    Pp[a, b] = v
+                    Pp[b, a] = v
+            det_pred[i, j] = _det3(Pp)
+            pd_pred[i, j] = _chol3(1.0, Pp, Lc)
+            if store_cov:
+                p_pred[i, j] = Pp
             near = math.inf
             for bb in range(B):
                 if heard[run, bb]:
@@ -161,12 +191,13 @@ def expand_level(mean, cov, omegas, beacons, heard, parents_per_run,
                     if dist < near:
                         near = dist
             clearance[i, j] = near
+            if store_cov:
+                p_upd[i, j] = nan
             if not need_update:
                 continue
             # --- covariance-only update, R at the predicted mean
             if redraw:
-                if not _chol3(n_lam, p_pred[i, j], L):
-                    p_upd[i, j] = nan
+                if not _chol3(n_lam, Pp, L):
                     continue
                 _sigma(m_pred[i, j], L, upts)
             else:
@@ -221,7 +252,6 @@ def expand_level(mean, cov, omegas, beacons, heard, parents_per_run,
                         acc -= Ls[r, k] * Ls[c, k]
                     Ls[r, c] = acc / Ls[c, c]
             if not spd:
-                p_upd[i, j] = nan
                 continue
             for a in range(3):
                 for r in range(B):  # forward: Ls y = Pxz[a]
@@ -245,10 +275,15 @@ def expand_level(mean, cov, omegas, beacons, heard, parents_per_run,
                     acc = 0.0
                     for k in range(B):
                         acc += KS[a, k] * K[b, k]
-                    Pb[a, b] = p_pred[i, j, a, b] - acc
+                    Pb[a, b] = Pp[a, b] - acc
             for a in range(3):
                 for b in range(a, 3):
                     v = 0.5 * (Pb[a, b] + Pb[b, a])
-                    p_upd[i, j, a, b] = v
-                    p_upd[i, j, b, a] = v
-    return m_pred, p_pred, p_upd, clearance
+                    Pu[a, b] = v
+                    Pu[b, a] = v
+            det_upd[i, j] = _det3(Pu)
+            tr_upd[i, j] = Pu[0, 0] + Pu[1, 1] + Pu[2, 2]
+            pd_upd[i, j] = _chol3(1.0, Pu, Lc)
+            if store_cov:
+                p_upd[i, j] = Pu
+    return m_pred, p_pred, p_upd, clearance, det_pred, det_upd, tr_upd, pd_pred, pd_upd

@@ -31,6 +31,9 @@ the node's updated covariance, or for ``objective="predicted"`` of the predicted
 covariance of the edge's last step. The proximity constraint (Eq. 16) is checked at every
 position of the edge, not only at its end: an edge passing closer than ``d_min`` to an
 active beacon gives no node; so does an edge whose covariance lost positive definiteness.
+Edges ignore the turn-rate limit (RIG plans for a point robot, and the heading of the
+mean jumps to each edge's direction); the vehicle follows the plan with the saturated
+pursuit of step 3, so the tree's beliefs are an approximation of the flown path.
 
 Batching: all edges of one iteration, of all runs replanning at the same decision, are
 propagated together, one :func:`~aoa_ipp.ukf.predict` and one
@@ -251,20 +254,32 @@ class RIGTree(Planner):
       short enough that the tree stays tractable (its size grows roughly like
       n_samples^(budget/step)) and that mobile beacons (0.05 km/s), which the tree holds
       still, have not moved too far by the horizon.
-    - ``prune_radius = 0.25`` km (a quarter of a step, under one turn radius): nodes that
-      close together are the same waypoint for a vehicle that cannot turn tighter than
-      0.3 km, so keeping the Pareto-better one loses nothing; a smaller radius barely prunes.
+    - ``prune_radius = 1.0`` km (one step): with ``r_near`` covering the tree every open
+      node extends toward every sample, so the tree grows like n_samples^2 or faster and
+      pruning is what keeps RIG usable. A node within one edge of a node that is both
+      cheaper and better informed is not worth growing. Measured for one vehicle, 10 km
+      box, n_samples = 81, r_near = 10: 0.25 km gave ~4100 nodes and ~14 s per replan,
+      0.5 km ~1200 nodes and ~4 s, 1.0 km ~40-220 nodes and ~1-2.5 s, for a best-node
+      det only 2-3 times higher.
     - ``replan_every = 30`` decisions (30 s, 0.9 km): a little under the time to fly one full
       step, so the plan is refreshed at least once per edge even if the waypoint is never
       reached within V*T (a waypoint inside the turning circle makes the vehicle orbit it)
       and before the tree's still-beacon assumption has gone stale.
+
+    Note on ``r_near``: the nearest open node is always within ``step`` of ``x_feasible``,
+    so with ``r_near >= step`` the tree always grows, and ``r_near`` only drops the open
+    nodes farther than ``r_near`` from the sample's feasible point; these exist only when
+    the tree spans more than ``r_near`` (``budget + step`` > ``r_near``). With the defaults
+    (tree radius <= 4 km) r_near = 4 and 10 build nearly the same trees; a larger ``step``
+    and ``budget`` (e.g. 2 and 4 km, or step 4 km) make r_near = 4 prune connections as in
+    the paper's Fig. 4, at 2-3 times the cost per replan.
     """
 
     name = "rig"
     plan_points = 1
 
     def __init__(self, n_samples: int = 81, r_near: float = 10.0, step: float = 1.0,
-                 budget: float = 3.0, prune_radius: float = 0.25, replan_every: int = 30,
+                 budget: float = 3.0, prune_radius: float = 1.0, replan_every: int = 30,
                  objective: str = "posterior", bounds=(-10.0, 10.0, -10.0, 10.0)):
         self.n_samples = _check_int("n_samples", n_samples, 1)
         self.r_near = _check_float("r_near", r_near, 0.0, strict=True)

@@ -5,8 +5,8 @@
 # (shared file system): each worker writes its runs' MCAP files itself.
 kind: dask
 workers: null
-# the scheduler's address; required (aoa-run stops with "runner.address: ..." if missing)
-address: ???
+# the scheduler's address, required: aoa-run stops with "runner.address: required ..." (exit 2)
+address: null
 batch_size: 10
 progress: auto
 log_every_s: 10.0

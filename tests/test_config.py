@@ -1,0 +1,357 @@
+"""Composition of every config and experiment file, sweep expansion, builders, config_hash.
+
+Oracles: SPEC.md's parameters transcribed here by hand (not read from conf/), one full
+``hydra.compose`` per cell (against precheck's compose-once-per-group shortcut), and the
+constructors of the aoa_ipp objects.
+"""
+from __future__ import annotations
+
+import copy
+import inspect
+import itertools
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+from hydra import compose, initialize_config_dir
+from hydra.core.hydra_config import HydraConfig
+
+from aoa_ipp.beacons import RandomWaypointBeacons, StationaryBeacons
+from aoa_ipp.model import ModelParams
+from aoa_ipp.planners.lsla import LSLA
+from aoa_ipp.planners.rig import RIGTree
+from aoa_ipp.planners.simple import Loiter, Straight
+from aoa_ipp.simulate import Scenario
+from aoa_ipp.ukf import UKFParams
+from pipeline import config as C
+
+CONF = Path(C.conf_dir())
+
+# --- SPEC.md "Scenarios", transcribed ------------------------------------------------------
+COMMON = dict(T=1.0, V=0.030, omega_max=0.1, d_min=0.1, P0=[2.25, 2.25, 0.0076])
+S1 = dict(COMMON, duration=500.0, q=[1e-4] * 3, sigma2=6.8e-6, sigma2_min=3.04e-4,
+          x0=[0.0, 0.0, math.pi], window_s=200.0,
+          beacons=dict(kind="random_waypoint", count=3, area=20.0, speed=0.050, positions=None),
+          loss=[])
+S2 = dict(S1, beacons=dict(S1["beacons"], area=10.0))
+S3A = dict(S2, loss=[dict(beacon=0, time=200.0)])
+S3B = dict(S2, loss=[dict(beacon=0, time=200.0), dict(beacon=1, time=200.0)])
+S4_BEACONS = [[2.200, -3.084], [1.374, 3.006], [-4.750, 4.552]]
+S5_BEACONS = [[0.220, -0.308], [0.137, 0.301], [-0.475, 0.455]]
+S4 = dict(COMMON, duration=2000.0, q=[1e-5] * 3, sigma2=6.8e-7, sigma2_min=7.615e-5,
+          x0=[0.0, -30.0, math.pi], window_s=500.0,
+          beacons=dict(kind="stationary", count=3, positions=S4_BEACONS), loss=[])
+S5 = dict(S4, beacons=dict(S4["beacons"], positions=S5_BEACONS))
+SCENARIOS = {"s1": S1, "s2": S2, "s3a": S3A, "s3b": S3B, "s4": S4, "s5": S5}
+PLANNERS = ("lsla", "rig", "straight", "loiter")
+
+
+@pytest.fixture(scope="module")
+def hydra_conf():
+    """Hydra initialised on conf/ (the public compose API), restored afterwards."""
+    C.register_configs()
+    with initialize_config_dir(config_dir=str(CONF), version_base="1.3"):
+        yield
+
+
+def composed(overrides, hydra_config=False):
+    cfg = compose("config", overrides=list(overrides), return_hydra_config=True)
+    if hydra_config:
+        return cfg
+    HydraConfig.instance().set_config(cfg)
+    return C.resolve(cfg)
+
+
+def assert_subset(expected: dict, actual: dict, path=""):
+    for key, value in expected.items():
+        where = f"{path}.{key}" if path else key
+        assert key in actual, where
+        if isinstance(value, dict):
+            assert_subset(value, actual[key], where)
+        elif isinstance(value, list) and value and isinstance(value[0], dict):
+            assert len(actual[key]) == len(value), where
+            for i, (e, a) in enumerate(zip(value, actual[key])):
+                assert_subset(e, a, f"{where}[{i}]")
+        else:
+            assert actual[key] == value, f"{where}: {actual[key]!r} != {value!r}"
+
+
+# --- the YAML tree --------------------------------------------------------------------------
+
+def test_conf_dir_is_absolute_and_holds_the_tree():
+    assert CONF.is_absolute() and (CONF / "config.yaml").is_file()
+    for group, names in [("scenario", SCENARIOS), ("planner", PLANNERS), ("estimator", ["ukf"]),
+                         ("runner", ["local", "dask"])]:
+        for name in names:
+            assert (CONF / group / f"{name}.yaml").is_file(), f"{group}/{name}.yaml"
+
+
+def test_register_configs_is_idempotent(hydra_conf):
+    C.register_configs()
+    C.register_configs()
+    assert composed([])["planner"]["name"] == "lsla"
+
+
+@pytest.mark.parametrize("scenario", sorted(SCENARIOS))
+@pytest.mark.parametrize("planner", PLANNERS)
+def test_every_scenario_planner_combination_resolves(hydra_conf, scenario, planner):
+    config = composed([f"scenario={scenario}", f"planner={planner}"])
+    assert list(config) == ["scenario", "planner", "estimator", "runner", "runs", "seed", "out",
+                            "experiment"]
+    assert config["scenario"]["name"] == scenario
+    assert_subset(SCENARIOS[scenario], config["scenario"])
+    assert config["planner"]["name"] == planner
+    assert config["runs"] == 100 and config["seed"] == 0 and config["experiment"] is None
+    json.dumps(config, allow_nan=False)  # plain, JSON-able data (it goes to cell.json)
+
+
+def test_types_are_normalized(hydra_conf):
+    config = composed(["scenario=s4", "scenario.beacons.positions=[[0,1],[2,3],[4,5]]",
+                       "scenario.duration=600"])
+    assert config["scenario"]["duration"] == 600.0 and type(config["scenario"]["duration"]) is float
+    assert config["scenario"]["beacons"]["positions"] == [[0.0, 1.0], [2.0, 3.0], [4.0, 5.0]]
+    assert all(type(v) is float for p in config["scenario"]["beacons"]["positions"] for v in p)
+    assert config["scenario"]["beacons"]["kind"] == "stationary"  # enum -> its name
+
+
+def test_planner_and_estimator_defaults_are_specs(hydra_conf):
+    assert composed(["planner=lsla"])["planner"] == dict(
+        name="lsla", l=3, m=3, objective="posterior", branch="all", predict_beacons=False)
+    rig = composed(["planner=rig"])["planner"]
+    assert rig["r_near"] == 10.0 and rig["n_samples"] == 81 and rig["bounds"] is None
+    assert rig["objective"] == "posterior"
+    assert composed(["planner=straight"])["planner"] == {"name": "straight"}
+    assert composed(["planner=loiter"])["planner"] == {"name": "loiter"}
+    assert composed([])["estimator"] == dict(alpha=1.0, beta=2.0, kappa=0.0, redraw=True)
+
+
+def test_rig_defaults_mirror_the_planner(hydra_conf):
+    """conf/planner/rig.yaml and RIGConfig carry RIGTree's own defaults (except bounds)."""
+    signature = inspect.signature(RIGTree.__init__).parameters
+    rig = composed(["planner=rig"])["planner"]
+    for name in ("n_samples", "r_near", "step", "budget", "prune_radius", "replan_every",
+                 "objective"):
+        assert rig[name] == signature[name].default, name
+        assert getattr(C.RIGConfig, name) == signature[name].default or \
+            getattr(C.RIGConfig, name).name == signature[name].default, name
+    signature = inspect.signature(LSLA.__init__).parameters
+    lsla = composed(["planner=lsla"])["planner"]
+    for name in ("l", "m", "objective", "branch", "predict_beacons"):
+        assert lsla[name] == signature[name].default, name
+
+
+def test_runner_defaults(hydra_conf):
+    assert composed([])["runner"] == dict(kind="local", workers=None, address=None, batch_size=10,
+                                          progress="auto", log_every_s=10.0)
+    assert composed(["runner=dask", "runner.address=tcp://127.0.0.1:8786"])["runner"]["kind"] == "dask"
+
+
+def test_hydra_section(hydra_conf):
+    cfg = composed([], hydra_config=True)
+    hydra = cfg.hydra
+    assert hydra.run.dir == cfg.out == "results/single"
+    assert hydra.sweep.dir == cfg.out
+    assert hydra.job.chdir is False
+    assert list(hydra.job.config.override_dirname.exclude_keys) == [
+        "runs", "out", "experiment", "runner", "runner.kind", "runner.workers", "runner.address",
+        "runner.batch_size", "runner.progress", "runner.log_every_s"]
+    assert hydra.runtime.choices["hydra/job_logging"] == "none"
+    assert hydra.runtime.choices["hydra/hydra_logging"] == "none"
+    cfg = composed(["planner.l=2", "runs=5", "runner.workers=1", "out=/x", "seed=4"],
+                   hydra_config=True)
+    HydraConfig.instance().set_config(cfg)
+    assert cfg.hydra.job.override_dirname == "planner.l=2,seed=4"
+    assert cfg.hydra.sweep.subdir == "planner.l=2,seed=4"
+    assert cfg.hydra.run.dir == "/x"
+
+
+# --- experiments ----------------------------------------------------------------------------
+
+def cells_of(name):
+    return C.precheck(["-m", f"experiment={name}"])
+
+
+def keyed(cells, *paths):
+    def get(config, path):
+        for part in path.split("."):
+            config = config[part]
+        return config
+    return [tuple(get(c, p) for p in paths) for c in cells]
+
+
+EXPERIMENTS = {
+    # name: (scenario values to check, swept paths, expected values in Hydra's order, extra)
+    "table2_3": (("planner.l", "planner.m"), list(itertools.product([1, 2, 3, 4], [3, 4, 5, 6, 7])),
+                 {"scenario.name": "s1", "planner.name": "lsla", "runs": 100}),
+    "fig4_lsla": (("planner.branch", "planner.l"), list(itertools.product(["all", "leaf"], [1, 2, 3, 4])),
+                  {"scenario.name": "s2", "planner.name": "lsla", "planner.m": 3}),
+    "fig4_rig": (("planner.r_near", "planner.n_samples"),
+                 list(itertools.product([4.0, 10.0], [9, 27, 45, 81])),
+                 {"scenario.name": "s2", "planner.name": "rig"}),
+    "fig5": (("scenario.name", "planner.name"), list(itertools.product(["s3a", "s3b"], ["lsla", "rig"])),
+             {}),
+    "fig6": (("planner.name",), [("lsla",), ("rig",)], {"scenario.name": "s4"}),
+    "fig7": (("planner.name",), [("lsla",), ("rig",)], {"scenario.name": "s5"}),
+    "ablation_objective": (("planner.objective", "planner.l"),
+                           list(itertools.product(["posterior", "predicted", "trace"], [1, 3])),
+                           {"scenario.name": "s1", "planner.name": "lsla", "planner.m": 3}),
+    "ablation_baselines": (("planner.name",), [("straight",), ("loiter",)], {"scenario.name": "s1"}),
+    "ci_s1": (("planner.l",), [(1,), (2,), (3,)],
+              {"scenario.name": "s1", "planner.name": "lsla", "planner.m": 3, "runs": 20}),
+    "ci_s4": (("planner.name",), [("rig",)],
+              {"scenario.name": "s4", "scenario.duration": 400.0, "scenario.window_s": 100.0,
+               "planner.n_samples": 9, "planner.r_near": 10.0, "runs": 20}),
+}
+
+
+def test_every_experiment_file_is_tested():
+    assert sorted(p.stem for p in (CONF / "experiment").glob("*.yaml")) == sorted(EXPERIMENTS)
+
+
+@pytest.mark.parametrize("name", sorted(EXPERIMENTS))
+def test_experiment_expands_to_its_cells(name):
+    paths, expected, fixed = EXPERIMENTS[name]
+    cells = cells_of(name)
+    assert keyed(cells, *paths) == expected
+    for path, value in fixed.items():
+        assert keyed(cells, path) == [(value,)] * len(cells), path
+    for c in cells:
+        assert c["experiment"] == name and c["out"] == f"results/{name}"
+        scenario = SCENARIOS[c["scenario"]["name"]]
+        if name != "ci_s4":
+            assert_subset(scenario, c["scenario"])
+        # LSLA l=3, m=3, branch=all and RIG r_near=10, 81 waypoints unless swept (SPEC)
+        p = c["planner"]
+        if p["name"] == "lsla" and "planner.l" not in paths:
+            assert (p["l"], p["m"], p["branch"], p["objective"]) == (3, 3, "all", "posterior")
+        if p["name"] == "rig" and name not in ("fig4_rig", "ci_s4"):
+            assert (p["r_near"], p["n_samples"]) == (10.0, 81)
+
+
+@pytest.mark.parametrize("name", sorted(EXPERIMENTS))
+def test_experiment_file_header(name):
+    lines = (CONF / "experiment" / f"{name}.yaml").read_text().splitlines()
+    assert lines[0] == "# @package _global_"
+    header = [line for line in lines if line.startswith("#")]
+    assert any(line.strip("# ").strip() == f"aoa-run -m experiment={name}" for line in header)
+
+
+def test_ci_scenario_4_is_shortened_consistently():
+    (c,) = cells_of("ci_s4")
+    s = dict(S4, duration=400.0, window_s=100.0)
+    assert_subset(s, c["scenario"])
+
+
+def test_precheck_equals_one_full_compose_per_cell(hydra_conf):
+    """precheck composes once per group choice and applies value overrides itself; the
+    result must equal Hydra composing every cell from scratch."""
+    cells = cells_of("table2_3")
+    brute = [composed(["experiment=table2_3", f"planner.l={l}", f"planner.m={m}"])
+             for l, m in itertools.product([1, 2, 3, 4], [3, 4, 5, 6, 7])]
+    assert cells == brute
+    cells = cells_of("fig5")
+    brute = [composed(["experiment=fig5", f"scenario={s}", f"planner={p}"])
+             for s, p in itertools.product(["s3a", "s3b"], ["lsla", "rig"])]
+    assert cells == brute
+
+
+def test_command_line_and_sweeper_params_combine_like_hydra():
+    # a command-line value replaces the experiment's sweep over the same key
+    assert keyed(C.precheck(["-m", "experiment=table2_3", "planner.m=3"]), "planner.l", "planner.m") \
+        == [(1, 3), (2, 3), (3, 3), (4, 3)]
+    # command-line sweeps multiply; ranges and choice() expand like Hydra's basic sweeper
+    cells = C.precheck(["--multirun", "experiment=table2_3", "seed=range(2)"])
+    assert len(cells) == 40 and {c["seed"] for c in cells} == {0, 1}
+    assert keyed(C.precheck(["-m", "planner.l=range(1,3)", "planner.m=choice(3,5)"]),
+                 "planner.l", "planner.m") == [(1, 3), (1, 5), (2, 3), (2, 5)]
+    # a single run ignores the experiment's sweep (Hydra does too): the base cell
+    (single,) = C.precheck(["experiment=table2_3", "runs=7"])
+    assert (single["planner"]["l"], single["planner"]["m"], single["runs"]) == (3, 3, 7)
+    # hydra.mode=MULTIRUN in the config counts like -m
+    assert len(C.precheck(["experiment=fig6", "hydra.mode=MULTIRUN"])) == 2
+
+
+def test_precheck_restores_hydra_state(hydra_conf):
+    before = composed([], hydra_config=True)
+    C.precheck(["-m", "experiment=fig6"])
+    after = composed([], hydra_config=True)  # GlobalHydra still the fixture's
+    assert before.hydra.job.name == after.hydra.job.name
+
+
+# --- builders ---------------------------------------------------------------------------
+
+def test_build_scenario_stationary():
+    (c,) = C.precheck(["scenario=s5", "planner=rig"])
+    sc = C.build_scenario(c)
+    assert isinstance(sc, Scenario) and sc.name == "s5"
+    assert sc.beacons == StationaryBeacons(positions=tuple(map(tuple, S5_BEACONS)))
+    assert sc.model == ModelParams(V=0.030, T=1.0, omega_max=0.1, q=(1e-5,) * 3, sigma2=6.8e-7,
+                                   sigma2_min=7.615e-5, d_min=0.1)
+    np.testing.assert_array_equal(sc.x0, [0.0, -30.0, np.pi])
+    np.testing.assert_array_equal(sc.P0, np.diag([2.25, 2.25, 0.0076]))
+    assert sc.duration == 2000.0 and sc.n_steps == 2000 and sc.loss == ()
+
+
+def test_build_scenario_mobile_with_loss():
+    (c,) = C.precheck(["scenario=s3b"])
+    sc = C.build_scenario(c)
+    assert sc.beacons == RandomWaypointBeacons(count=3, area=10.0, speed=0.050)
+    assert sc.loss == ((0, 200.0), (1, 200.0))
+    assert sc.model == ModelParams()  # scenario 1's model is ModelParams' default
+    assert sc.box == (-5.0, 5.0, -5.0, 5.0)
+
+
+def test_build_planner_and_ukf():
+    (c,) = C.precheck(["planner.l=2", "planner.m=5", "planner.branch=leaf",
+                       "planner.objective=trace", "estimator.redraw=false", "estimator.alpha=0.5"])
+    p = C.build_planner(c)
+    assert isinstance(p, LSLA) and (p.l, p.m, p.branch, p.objective, p.predict_beacons) == \
+        (2, 5, "leaf", "trace", False)
+    assert C.build_ukf(c) == UKFParams(alpha=0.5, beta=2.0, kappa=0.0, redraw=False)
+
+    (c,) = C.precheck(["scenario=s4", "planner=rig", "planner.n_samples=9", "planner.r_near=4"])
+    sc = C.build_scenario(c)
+    rig = C.build_planner(c)
+    assert isinstance(rig, RIGTree) and rig.n_samples == 9 and rig.r_near == 4.0
+    assert rig.bounds == sc.box  # bounds: null -> the scenario's box
+    (c,) = C.precheck(["planner=rig", "planner.bounds=[-1,2,-3,4]"])
+    assert C.build_planner(c).bounds == (-1.0, 2.0, -3.0, 4.0)
+    assert isinstance(C.build_planner(C.precheck(["planner=straight"])[0]), Straight)
+    assert isinstance(C.build_planner(C.precheck(["planner=loiter"])[0]), Loiter)
+
+
+# --- config_hash ------------------------------------------------------------------------
+
+def test_config_hash_stable_and_insensitive_to_bookkeeping():
+    (base,) = C.precheck([])
+    h = C.config_hash(base)
+    assert len(h) == 64 and int(h, 16) >= 0
+    assert C.config_hash(C.precheck([])[0]) == h
+    (other,) = C.precheck(["runs=5", "runner=dask", "runner.workers=1", "runner.batch_size=3",
+                           "runner.progress=none", "out=/tmp/elsewhere"])
+    assert C.config_hash(other) == h
+    (exp,) = C.precheck(["experiment=table2_3"])  # same values, another experiment label
+    assert exp["experiment"] == "table2_3" and C.config_hash(exp) == h
+    # the JSON round trip of cell.json, integral floats written as ints, and key order
+    assert C.config_hash(json.loads(json.dumps(base))) == h
+    reordered = {k: base[k] for k in reversed(list(base))}
+    reordered["scenario"] = {k: base["scenario"][k] for k in reversed(list(base["scenario"]))}
+    reordered["scenario"]["duration"] = 500
+    assert C.config_hash(reordered) == h
+
+
+@pytest.mark.parametrize("override", ["seed=1", "planner.l=2", "scenario.sigma2=6.9e-6",
+                                      "estimator.alpha=0.9", "estimator.redraw=false",
+                                      "scenario=s2", "planner=rig", "scenario.name=other"])
+def test_config_hash_sensitive_to_results(override):
+    assert C.config_hash(C.precheck([override])[0]) != C.config_hash(C.precheck([])[0])
+
+
+def test_resolve_accepts_a_stored_config():
+    """A cell.json config (plain JSON data) resolves to itself."""
+    (c,) = C.precheck(["scenario=s3a", "planner=rig"])
+    stored = json.loads(json.dumps(c))
+    assert C.resolve(stored) == c
+    assert C.resolve(copy.deepcopy(stored)) == c
