@@ -247,8 +247,8 @@ def table_heatmap(table: dict, path) -> Path:
     for i, l in enumerate(rows):
         for j, m in enumerate(cols):
             e = ent[(l, m)]
-            ours = "n/a" if e["ours"] is None else fmt.format(e["ours"])
-            paper = "-" if e["paper"] is None else fmt.format(e["paper"])
+            ours = "n/a" if e["ours"] is None else fmt(e["ours"])
+            paper = "-" if e["paper"] is None else fmt(e["paper"])
             ax.text(j, i, f"{ours}\n(paper {paper})", ha="center", va="center", fontsize=7,
                     color="w" if e["ours"] is not None else "k")
     ax.set_xticks(range(len(cols)))

@@ -270,6 +270,7 @@ def load_cell(path) -> Cell:
         raise CellError(f"{path}: no complete run to analyse ({detail})")
 
     complete.sort(key=lambda l: int(l.run_index))
+    problems.sort(key=lambda p: p.file)
     arrays = {}
     for name in STACKED:
         if all(name in l.arrays for l in complete):

@@ -31,13 +31,23 @@ PAPER_TABLE3 = {
     (4, 3): 183, (4, 4): 201, (4, 5): 173, (4, 6): 170, (4, 7): 185,
 }
 
+def _objective_text(v: float) -> str:
+    """Two decimals in the paper's range (0.1 to 100, units of 1e-11), else 3 significant
+    digits, so a value orders of magnitude off the paper's still shows."""
+    return f"{v:.2f}" if 0.1 <= abs(v) < 100 else f"{v:.3g}"
+
+
+def _seconds_text(v: float) -> str:
+    return f"{v:.0f}"
+
+
 TABLES = {
     "table2": {"title": "Table 2 - average objective (units of 1e-11), scenario 1",
                "metric": "avg_objective", "ci": "avg_objective_ci", "scale": 1e-11,
-               "paper": PAPER_TABLE2, "fmt": "{:.2f}"},
+               "paper": PAPER_TABLE2, "fmt": _objective_text},
     "table3": {"title": "Table 3 - settling time of the objective (s), scenario 1",
                "metric": "settling_time_s", "ci": "settling_time_ci", "scale": 1.0,
-               "paper": PAPER_TABLE3, "fmt": "{:.0f}"},
+               "paper": PAPER_TABLE3, "fmt": _seconds_text},
 }
 
 
@@ -94,16 +104,16 @@ def build_table(cells: dict, which: str) -> dict:
             "entries": entries, "fmt": spec["fmt"]}
 
 
-def _cell_text(e: dict, fmt: str, notes: list, tex: bool = False) -> str:
+def _cell_text(e: dict, fmt, notes: list) -> str:
     if e["ours"] is None:
         if e["reason"] not in notes:
             notes.append(e["reason"])
         ours = f"n/a [{notes.index(e['reason']) + 1}]"
     else:
-        ours = fmt.format(e["ours"])
+        ours = fmt(e["ours"])
         if e["lo"] is not None:
-            ours += f" [{fmt.format(e['lo'])}, {fmt.format(e['hi'])}]"
-    paper = "-" if e["paper"] is None else fmt.format(e["paper"])
+            ours += f" [{fmt(e['lo'])}, {fmt(e['hi'])}]"
+    paper = "-" if e["paper"] is None else fmt(e["paper"])
     return f"{ours} (paper {paper})"
 
 

@@ -14,8 +14,8 @@ directory. The executor and the progress display live in one :class:`pipeline.ru
 shared by the cells of the invocation.
 
 Exit status: 0 all runs ok; 2 invalid config, or an output directory that holds another
-config's runs; 3 some runs failed (listed in each cell's ``cell.json``); 1 anything else
-(Hydra's own errors).
+config's runs; 3 some runs failed (listed in each cell's ``cell.json``); 130 interrupted
+(Ctrl-C; the same command resumes); 1 anything else (Hydra's own errors, no Dask scheduler).
 """
 from __future__ import annotations
 
@@ -24,7 +24,7 @@ import sys
 
 from omegaconf import DictConfig
 
-EXIT_OK, EXIT_ERROR, EXIT_USAGE, EXIT_FAILED_RUNS = 0, 1, 2, 3
+EXIT_OK, EXIT_ERROR, EXIT_USAGE, EXIT_FAILED_RUNS, EXIT_INTERRUPTED = 0, 1, 2, 3, 130
 
 #: Hydra flags that print something and run no job: no precheck for them.
 _INFO_FLAGS = {"--help", "-h", "--hydra-help", "--info", "-i", "--cfg", "-c", "--version",
@@ -105,15 +105,20 @@ def main(argv: list[str] | None = None) -> int:
                        sweep_cells=len(cells) if cells else None)
     saved_argv = sys.argv
     sys.argv = [saved_argv[0] if saved_argv else "aoa-run"] + argv  # hydra.main parses sys.argv
+    session = _SESSION
     try:
         hydra_main()
     except SystemExit as exc:
         code = exc.code if isinstance(exc.code, int) else (0 if exc.code is None else EXIT_ERROR)
         if code != 0:
             return code
+    except KeyboardInterrupt:
+        session.close(wait=False)
+        _error("interrupted; run the same command again to resume")
+        return EXIT_INTERRUPTED
     finally:
         sys.argv = saved_argv
-        session, _SESSION = _SESSION, None
+        _SESSION = None
         session.close()
     return EXIT_FAILED_RUNS if session.failed else EXIT_OK
 

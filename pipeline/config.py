@@ -133,7 +133,7 @@ class RIGConfig:
     r_near: float = 10.0
     step: float = 1.0
     budget: float = 3.0
-    prune_radius: float = 0.25
+    prune_radius: float = 1.0
     replan_every: int = 30
     objective: Objective = Objective.posterior
     #: sampling box (xmin, xmax, ymin, ymax) km; null = the scenario's box (Scenario.box)

@@ -186,6 +186,10 @@ def batches(runs: list[int], batch_size: int) -> list[list[int]]:
     return [out[b] for b in sorted(out)]
 
 
+def _runs_text(batch: list[int]) -> str:
+    return f"run {batch[0]}" if len(batch) == 1 else f"runs {batch[0]}-{batch[-1]}"
+
+
 def _status(status: str, run: int, error: str | None = None) -> dict:
     return {"status": status, "file": run_file_name(run) if status == "ok" else None,
             "error": error}
@@ -517,10 +521,10 @@ class _ExecutorHandle:
         self.executor.shutdown(wait=False, cancel_futures=True)
         self.executor = self._new_pool()
 
-    def close(self) -> None:
+    def close(self, wait: bool = True) -> None:
         try:
             if self.client is None:
-                self.executor.shutdown(wait=True, cancel_futures=True)
+                self.executor.shutdown(wait=wait, cancel_futures=True)
             else:  # ClientExecutor.shutdown has no cancel_futures; closing the client cancels
                 self.executor.shutdown(wait=False)
         finally:
@@ -601,12 +605,14 @@ class Session:
                                       stream=self.stream)
         return self._progress
 
-    def close(self) -> None:
+    def close(self, wait: bool = True) -> None:
+        """Close the progress display and shut the executor down (``wait=False``: do not
+        wait for running batches, e.g. after Ctrl-C)."""
         if self._progress is not None:
             self._progress.close()
         if self._handle is not None:
             handle, self._handle = self._handle, None
-            handle.close()
+            handle.close(wait=wait)
 
     def __enter__(self):
         return self
@@ -733,8 +739,7 @@ def _execute(handle: _ExecutorHandle, config: dict, cell: Path, todo: list[list[
         in_flight[handle.executor.submit(run_batch, config, cell_s, batch)] = (batch, isolated)
 
     def lost(batch: list[int], exc: BaseException) -> dict[int, dict]:
-        msg = (f"worker process died while simulating runs {batch[0]}-{batch[-1]} "
-               f"({type(exc).__name__})")
+        msg = f"worker process died while simulating {_runs_text(batch)} ({type(exc).__name__})"
         progress.advance(0, len(batch))
         return {r: _status("failed", r, msg) for r in batch}
 
@@ -762,7 +767,7 @@ def _execute(handle: _ExecutorHandle, config: dict, cell: Path, todo: list[list[
                 continue
             except Exception as exc:  # noqa: BLE001 — infrastructure (Dask KilledWorker, pickling, ...)
                 progress.advance(0, len(batch))
-                msg = f"batch of runs {batch[0]}-{batch[-1]} lost: {_one_line(exc)}"
+                msg = f"batch of {_runs_text(batch)} lost: {_one_line(exc)}"
                 yield {r: _status("failed", r, msg) for r in batch}
                 continue
             yield finished(results)

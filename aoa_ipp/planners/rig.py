@@ -54,6 +54,7 @@ from ..angles import wrap
 from ..model import ModelParams
 from ..objectives import OBJECTIVES, score
 from ..ukf import UKFParams
+from .lsla_kernel import HAVE_NUMBA, expand_level
 from .base import Belief, Decision, Planner
 
 
@@ -184,6 +185,26 @@ def root_child_on_path(tree: RIGTreeNodes, node: int) -> int:
     return node
 
 
+def _edge_step(mean, cov, beacons, heard, model, ukf):
+    """One straight step (omega = 0) of E beliefs: (predicted cov, updated cov), each (E, 3, 3).
+
+    The compiled LSLA level kernel computes exactly this UKF step (one child per parent);
+    without numba the numpy reference is used.
+    """
+    if HAVE_NUMBA:
+        wm, wc = ukf.weights
+        out = expand_level(np.ascontiguousarray(mean), np.ascontiguousarray(cov), _ZERO_TURN,
+                           np.ascontiguousarray(beacons), np.ascontiguousarray(heard), 1,
+                           model.V, model.T, np.diag(model.Q).copy(), model.sigma2,
+                           model.sigma2_min, wm, wc, ukf.lam, ukf.redraw, True, True)
+        return out[1][:, 0], out[2][:, 0]
+    m1, Pp, pts = ukf_mod.predict(mean, cov, np.zeros(mean.shape[0]), model, ukf, check=False)
+    return Pp, ukf_mod.covariance_update(m1, Pp, heard, beacons, model, ukf, points=pts, check=False)
+
+
+_ZERO_TURN = np.zeros(1)
+
+
 def propagate_edges(start, direction, n_steps, cov, beacons, heard, model: ModelParams,
                     ukf: UKFParams, objective: str):
     """Propagate beliefs along E straight edges of ``n_steps`` Eq. 1 steps each (batched).
@@ -212,9 +233,7 @@ def propagate_edges(start, direction, n_steps, cov, beacons, heard, model: Model
     for s in range(n_max):
         k = int(np.count_nonzero(n_steps > s))
         mean[:k, :2] = start[:k] + (s * VT) * u[:k]
-        m1, Pp, pts = ukf_mod.predict(mean[:k], P[:k], np.zeros(k), model, ukf, check=False)
-        P[:k] = ukf_mod.covariance_update(m1, Pp, heard[:k], beacons[:k], model, ukf,
-                                          points=pts, check=False)
+        Pp, P[:k] = _edge_step(mean[:k], P[:k], beacons[:k], heard[:k], model, ukf)
         ending = n_steps[:k] == s + 1
         P_pred_last[:k][ending] = Pp[ending]
         pos = start[:k] + ((s + 1) * VT) * u[:k]

@@ -11,7 +11,7 @@ n_samples: 81
 r_near: 10.0
 step: 1.0
 budget: 3.0
-prune_radius: 0.25
+prune_radius: 1.0
 replan_every: 30
 objective: posterior
 bounds: null
