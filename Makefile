@@ -32,5 +32,11 @@ sweep: $(STAMP)  ## reproduce the paper's Tables 2-3 (scenario 1, l=1..4 x m=3..
 	$(BIN)/aoa-run -m experiment=table2_3 runs=$(RUNS) out=$(OUT)/table2_3
 	$(BIN)/aoa-analyze $(OUT)/table2_3
 
+analyze: $(STAMP)  ## analyze the sweep in $(OUT)/table2_3 again (tables, figures, metrics.json)
+	$(BIN)/aoa-analyze $(OUT)/table2_3
+
+bench: $(STAMP)  ## benchmarks: decision latency, filterpy comparison, RIG, full sweep -> bench/results/bench.json
+	$(BIN)/python bench/bench.py --sweep-runs $(RUNS)
+
 clean:  ## remove the virtual environment and caches (keeps results/)
 	rm -rf $(VENV) .pytest_cache .hypothesis *.egg-info

@@ -284,7 +284,10 @@ def main(argv=None) -> int:
     if not args.no_figures and ok:
         from . import figures as F
         rows = [m for _, m in ok]
-        F.avg_objective_bars(rows, [rel for rel, _ in ok], root / "avg_objective.png", root.name)
+        labels = [m["label"] for m in rows]
+        if len(set(labels)) < len(labels):  # cells differ in more than the planner
+            labels = [rel for rel, _ in ok]
+        F.avg_objective_bars(rows, labels, root / "avg_objective.png", root.name)
         F.decision_time_figure(rows, root / "decision_time.png", root.name)
         for t in tables:
             F.table_heatmap(t, root / f"{t['which']}_heatmap.png")
@@ -296,6 +299,11 @@ def main(argv=None) -> int:
               + ", ".join(rel for rel, _ in failed), file=sys.stderr)
         return 1
     return 0
+
+
+#: Alias: an older pyproject named the console script ``analysis.cli:analyze_main``, and a
+#: venv installed from it keeps that entry point until ``pip install -e .`` is re-run.
+analyze_main = main
 
 
 if __name__ == "__main__":

@@ -26,9 +26,13 @@ def _new(figsize=(7.0, 4.5)):
 
 
 def _save(fig, path) -> Path:
+    import warnings
+
     path = Path(path)
-    fig.tight_layout()
-    fig.savefig(path, format="png")
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", UserWarning)  # tight_layout with long tick labels
+        fig.tight_layout()
+    fig.savefig(path, format="png", bbox_inches="tight")
     return path
 
 
@@ -232,7 +236,8 @@ def avg_objective_bars(rows: list[dict], labels: list[str], path, title: str = "
 
 def table_heatmap(table: dict, path) -> Path:
     """Heatmap of one of Tables 2-3 (built by :func:`analysis.tables.build_table`): colour =
-    ours; text = ours over the paper's value; missing cells grey with 'n/a'."""
+    ours on a scale spanning ours and the paper's values; text = ours over the paper's
+    value; missing cells grey with 'n/a'."""
     rows, cols, ent = table["rows"], table["cols"], table["entries"]
     Z = np.full((len(rows), len(cols)), np.nan)
     for i, l in enumerate(rows):
@@ -242,15 +247,20 @@ def table_heatmap(table: dict, path) -> Path:
     fig, ax = _new((1.3 * len(cols) + 2.5, 0.9 * len(rows) + 1.8))
     masked = np.ma.masked_invalid(Z)
     cmap = matplotlib.colormaps["viridis"].with_extremes(bad="0.85")
-    im = ax.imshow(masked, cmap=cmap, aspect="auto")
-    fmt = table["fmt"]
+    # one colour scale for ours and the paper's values, so colours compare with the paper
+    both = [v for v in Z[np.isfinite(Z)]] + [e["paper"] for e in ent.values() if e["paper"] is not None]
+    vmin, vmax = (min(both), max(both)) if both else (0.0, 1.0)
+    if vmax <= vmin:
+        vmax = vmin + 1.0
+    im = ax.imshow(masked, cmap=cmap, aspect="auto", vmin=vmin, vmax=vmax)
     for i, l in enumerate(rows):
         for j, m in enumerate(cols):
             e = ent[(l, m)]
             ours = "n/a" if e["ours"] is None else fmt(e["ours"])
             paper = "-" if e["paper"] is None else fmt(e["paper"])
+            bright = e["ours"] is None or (e["ours"] - vmin) / (vmax - vmin) > 0.6
             ax.text(j, i, f"{ours}\n(paper {paper})", ha="center", va="center", fontsize=7,
-                    color="w" if e["ours"] is not None else "k")
+                    color="k" if bright else "w")
     ax.set_xticks(range(len(cols)))
     ax.set_xticklabels([str(m) for m in cols])
     ax.set_yticks(range(len(rows)))

@@ -119,12 +119,19 @@ def write_json_atomic(path: Path, obj: Any) -> None:
     """Write JSON to ``path.part``, flush + fsync, then rename over ``path``."""
     path = Path(path)
     part = path.with_name(path.name + ".part")
-    with open(part, "w", encoding="utf-8") as fh:
-        json.dump(obj, fh, indent=1, allow_nan=False)
-        fh.write("\n")
-        fh.flush()
-        os.fsync(fh.fileno())
-    os.replace(part, path)
+    text = json.dumps(obj, indent=1, allow_nan=False) + "\n"  # fails before touching a file
+    try:
+        with open(part, "w", encoding="utf-8") as fh:
+            fh.write(text)
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.replace(part, path)
+    except BaseException:
+        try:
+            part.unlink()
+        except OSError:
+            pass
+        raise
     _fsync_dir(path.parent)
 
 

@@ -262,15 +262,16 @@ def test_bound_below_ukf_sample_error_covariance(P0_diag):
     ~ sqrt(2 * 3 / N) = 0.17 around log det of the true one (Wishart), so one step may
     fall 3 sigma (factor 0.6) below by chance, and the minimum over 300 strongly correlated
     steps a little further. We require det(S_k) >= 0.4 det(bound_k) (over 5 sigma) at every
-    step k >= 5. A wrong bound would miss by far more: mis-scaling R (variance vs std)
-    shifts det by orders of magnitude, and dropping a factor 2 in the information shifts
-    it by 8. The first steps are excluded because the step-0 sample is the prior draw itself.
+    step k >= 5 (the first steps are dominated by the prior draw). A wrong bound misses by
+    more: with J_z halved the minimum ratio drops to 0.21, with J_z doubled the median
+    ratio over k >= 100 rises to 3.8 and the efficiency check (<= 2) fails; mis-scaling R
+    (variance vs std) is off by orders of magnitude.
 
-    Measured (seeds 0-7): min_k ratio 0.52-0.64; median ratio over k >= 100 is 1.07-1.22
-    against the expectation form (the UKF is near efficient here) and 0.90-1.0 against the
-    mean over runs of the per-trajectory bound, which is not a strict bound (see the bounds
-    module docstring) — so the per-trajectory form gets the same 0.4 margin and the
-    efficiency check below uses the expectation form.
+    Measured (this seed): min_k ratio 0.69 against the expectation form, 0.66 against the
+    mean over runs of the per-trajectory bound; median over k >= 100 of 1.14-1.17 against
+    the expectation form (the UKF is near efficient here). Over seeds 0-7 the per-trajectory
+    form gives medians 0.90-1.0: it is not a strict bound (see the bounds module docstring),
+    so the efficiency check uses the expectation form; both get the 0.4 margin.
     """
     P0 = np.diag(P0_diag)
     model = ModelParams()

@@ -22,7 +22,7 @@ from aoa_ipp.beacons import RandomWaypointBeacons, StationaryBeacons
 from aoa_ipp.model import ModelParams
 from aoa_ipp.planners.lsla import LSLA
 from aoa_ipp.planners.rig import RIGTree
-from aoa_ipp.planners.simple import Loiter, Straight
+from aoa_ipp.planners.simple import ConstantTurn
 from aoa_ipp.simulate import Scenario
 from aoa_ipp.ukf import UKFParams
 from pipeline import config as C
@@ -318,8 +318,9 @@ def test_build_planner_and_ukf():
     assert rig.bounds == sc.box  # bounds: null -> the scenario's box
     (c,) = C.precheck(["planner=rig", "planner.bounds=[-1,2,-3,4]"])
     assert C.build_planner(c).bounds == (-1.0, 2.0, -3.0, 4.0)
-    assert isinstance(C.build_planner(C.precheck(["planner=straight"])[0]), Straight)
-    assert isinstance(C.build_planner(C.precheck(["planner=loiter"])[0]), Loiter)
+    for name, fraction in (("straight", 0.0), ("loiter", 1.0)):
+        p = C.build_planner(C.precheck([f"planner={name}"])[0])
+        assert isinstance(p, ConstantTurn) and (p.name, p.fraction) == (name, fraction)
 
 
 # --- config_hash ------------------------------------------------------------------------

@@ -1,0 +1,291 @@
+"""`make bench`: decision latency, the node-by-node filterpy comparison, batched throughput,
+RIG vs LSLA decision time, and the full Tables 2-3 sweep split into its stages.
+
+Writes ``bench/results/bench.json`` (and ``decision_time.png``); never part of `make test`.
+All timings are medians over repeats after warm-up, measured side by side in one process, so
+ratios are meaningful on a shared, noisy machine; the spread (25th-75th percentile) is
+reported with each median.
+
+    python bench/bench.py                 # everything, the sweep with 100 runs
+    python bench/bench.py --sweep-runs 10 # a smaller sweep
+    python bench/bench.py --skip-sweep    # decision timings only (a few minutes)
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import shutil
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from filterpy_reference import lsla_decide as filterpy_lsla_decide  # noqa: E402
+
+from aoa_ipp.beacons import RandomWaypointBeacons  # noqa: E402
+from aoa_ipp.model import ModelParams  # noqa: E402
+from aoa_ipp.planners import Belief, make_planner  # noqa: E402
+from aoa_ipp.simulate import Scenario, simulate  # noqa: E402
+from aoa_ipp.ukf import UKFParams  # noqa: E402
+
+ROOT = Path(__file__).resolve().parents[1]
+MODEL = ModelParams()
+UKF = UKFParams()
+
+
+def tree_nodes(l: int, m: int) -> int:
+    return sum(m**j for j in range(1, l + 1))
+
+
+def timed(fn, min_repeats=7, min_seconds=0.3, warmup=2, max_repeats=200):
+    """Median and 25/75th percentiles of fn()'s wall time, after warm-up."""
+    for _ in range(warmup):
+        fn()
+    times, start = [], time.perf_counter()
+    while len(times) < min_repeats or (time.perf_counter() - start < min_seconds and len(times) < max_repeats):
+        t0 = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - t0)
+    q25, q50, q75 = np.percentile(times, [25, 50, 75])
+    return {"median_s": float(q50), "p25_s": float(q25), "p75_s": float(q75), "repeats": len(times)}
+
+
+def realistic_beliefs(n_runs: int, step: int = 250):
+    """Mid-run beliefs from a scenario-1 simulation with LSLA(3, 3): covariance shrunk by
+    hundreds of bearings, beacons a few km away, as the planner sees them in a sweep."""
+    sc = Scenario(MODEL, float(step), [0.0, 0.0, np.pi], np.diag([2.25, 2.25, 0.0076]),
+                  RandomWaypointBeacons(3, 20.0, 0.050), name="s1")
+    tr = simulate(sc, make_planner("lsla", l=3, m=3), UKF, seed=2022, runs=range(n_runs))
+    return Belief(mean=tr.estimate[:, -1].copy(), cov=tr.covariance[:, -1].copy(),
+                  beacons=tr.beacons[:, -1].copy(), beacon_velocity=np.zeros_like(tr.beacons[:, -1]),
+                  heard=np.ones(tr.beacons.shape[::2][:1] + (tr.beacons.shape[2],), dtype=bool))
+
+
+def one(belief: Belief, i: int = 0) -> Belief:
+    return Belief(*(getattr(belief, f)[i:i + 1] for f in ("mean", "cov", "beacons", "beacon_velocity", "heard")))
+
+
+def bench_lsla_latency(beliefs):
+    b1 = one(beliefs)
+    rows = []
+    for l in range(1, 5):
+        for m in range(3, 8):
+            planner = make_planner("lsla", l=l, m=m)
+            stats = timed(lambda: planner.decide(None, b1, MODEL, UKF))
+            rows.append({"l": l, "m": m, "nodes": tree_nodes(l, m), **stats})
+            print(f"  LSLA l={l} m={m} nodes={tree_nodes(l, m):5d}: {1e3 * stats['median_s']:.3f} ms", flush=True)
+    return rows
+
+
+def bench_filterpy(beliefs):
+    b1 = one(beliefs)
+    rows = []
+    for l, m in ((3, 3), (3, 5), (4, 7)):
+        ours = make_planner("lsla", l=l, m=m)
+        numpy_backend = make_planner("lsla", l=l, m=m, backend="numpy")
+        args = (b1.mean[0], b1.cov[0], b1.beacons[0], MODEL, l, m)
+        ref_omega, ref_cost = filterpy_lsla_decide(*args)
+        decision, _ = ours.decide(None, b1, MODEL, UKF)
+        np_decision, _ = numpy_backend.decide(None, b1, MODEL, UKF)
+        t_ref = timed(lambda: filterpy_lsla_decide(*args), min_repeats=3, min_seconds=0.0, warmup=1)
+        t_ours = timed(lambda: ours.decide(None, b1, MODEL, UKF))
+        t_np = timed(lambda: numpy_backend.decide(None, b1, MODEL, UKF))
+        row = {"l": l, "m": m, "nodes": tree_nodes(l, m),
+               "filterpy_median_s": t_ref["median_s"], "ours_median_s": t_ours["median_s"],
+               "numpy_backend_median_s": t_np["median_s"],
+               "speedup_vs_filterpy": t_ref["median_s"] / t_ours["median_s"],
+               "speedup_numpy_backend_vs_filterpy": t_ref["median_s"] / t_np["median_s"],
+               "same_turn_rate": bool(ref_omega == decision.omega[0] == np_decision.omega[0]),
+               "cost_rel_diff": float(abs(decision.cost[0] - ref_cost) / ref_cost)}
+        rows.append(row)
+        print(f"  filterpy l={l} m={m}: {row['filterpy_median_s'] * 1e3:.1f} ms vs ours "
+              f"{row['ours_median_s'] * 1e3:.3f} ms -> x{row['speedup_vs_filterpy']:.0f}; "
+              f"same turn rate: {row['same_turn_rate']}", flush=True)
+        if not row["same_turn_rate"]:
+            raise SystemExit(f"bench: filterpy and ours chose different turn rates for l={l} m={m}")
+    return rows
+
+
+def bench_batched(beliefs):
+    rows = []
+    n = beliefs.mean.shape[0]
+    for l, m in ((3, 3), (4, 7)):
+        planner = make_planner("lsla", l=l, m=m)
+        stats = timed(lambda: planner.decide(None, beliefs, MODEL, UKF), min_repeats=5, min_seconds=1.0)
+        nodes = n * tree_nodes(l, m)
+        rows.append({"l": l, "m": m, "runs": n, "nodes": nodes, **stats,
+                     "node_evaluations_per_s": nodes / stats["median_s"]})
+        print(f"  batched l={l} m={m} runs={n}: {nodes / stats['median_s']:.3g} node evaluations/s", flush=True)
+    return rows
+
+
+def bench_rig(beliefs, samples=(9, 27, 45, 81), radii=(4.0, 10.0), seeds=5):
+    rows = []
+    b1 = one(beliefs)
+    for r_near in radii:
+        for n in samples:
+            planner = make_planner("rig", n_samples=n, r_near=r_near, bounds=(-10.0, 10.0, -10.0, 10.0))
+            times = []
+            for seed in range(seeds):  # a fresh state forces a replan at every decision
+                state = planner.init_state([np.random.default_rng(seed)], MODEL)
+                t0 = time.perf_counter()
+                planner.decide(state, b1, MODEL, UKF)
+                times.append(time.perf_counter() - t0)
+            rows.append({"r_near": r_near, "n_samples": n, "median_s": float(np.median(times)),
+                         "p25_s": float(np.percentile(times, 25)), "p75_s": float(np.percentile(times, 75)),
+                         "repeats": seeds})
+            print(f"  RIG r_near={r_near:g} n_samples={n}: {1e3 * np.median(times):.1f} ms per replan", flush=True)
+    return rows
+
+
+def decision_time_figure(lsla_rows, rig_rows, path: Path):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(7, 4.5))
+    for m in range(3, 8):
+        pts = sorted((r["nodes"], r["median_s"]) for r in lsla_rows if r["m"] == m)
+        ax.plot(*zip(*pts), "o-", label=f"LSLA m={m} (l=1..4)")
+    for r_near in sorted({r["r_near"] for r in rig_rows}):
+        pts = sorted((r["n_samples"], r["median_s"]) for r in rig_rows if r["r_near"] == r_near)
+        ax.plot(*zip(*pts), "s--", label=f"RIG r_near={r_near:g} km (replan)")
+    ax.set_xscale("log")
+    ax.set_yscale("log")
+    ax.set_xlabel("number of waypoints (LSLA: tree nodes m+...+m^l; RIG: samples)")
+    ax.set_ylabel("decision time per vehicle [s]")
+    ax.set_title("Decision time vs number of waypoints (paper Fig. 8), one vehicle")
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+class PeakMemory:
+    """Peak summed RSS of a process and its children, sampled every 0.2 s (psutil)."""
+
+    def __init__(self, pid):
+        import psutil
+
+        self.proc = psutil.Process(pid)
+        self.peak = 0
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, daemon=True)
+        self._thread.start()
+
+    def _run(self):
+        import psutil
+
+        while not self._stop.is_set():
+            try:
+                procs = [self.proc] + self.proc.children(recursive=True)
+                total = 0
+                for p in procs:
+                    try:
+                        total += p.memory_info().rss
+                    except psutil.Error:
+                        pass
+                self.peak = max(self.peak, total)
+            except psutil.Error:
+                pass
+            time.sleep(0.2)
+
+    def stop(self):
+        self._stop.set()
+        self._thread.join()
+        return self.peak
+
+
+def run_measured(cmd, env=None):
+    t0 = time.perf_counter()
+    proc = subprocess.Popen(cmd, env=env)
+    mem = PeakMemory(proc.pid)
+    rc = proc.wait()
+    peak = mem.stop()
+    if rc != 0:
+        raise SystemExit(f"bench: {' '.join(map(str, cmd))} exited {rc}")
+    return time.perf_counter() - t0, peak
+
+
+def bench_sweep(runs: int, workdir: Path):
+    """The Tables 2-3 sweep through the real console scripts, then its analysis."""
+    bin_dir = Path(sys.executable).parent
+    out = workdir / "table2_3"
+    env = dict(os.environ, RERUN_ANALYTICS="0")
+    wall_run, peak_run = run_measured([str(bin_dir / "aoa-run"), "-m", "experiment=table2_3",
+                                       f"runs={runs}", f"out={out}", "runner.progress=log"], env)
+    wall_an, peak_an = run_measured([str(bin_dir / "aoa-analyze"), str(out)], env)
+    sim_s = write_s = 0.0
+    for cell_json in out.rglob("cell.json"):
+        timing = json.loads(cell_json.read_text()).get("timing", {})
+        sim_s += timing.get("simulate_s", 0.0)
+        write_s += timing.get("write_s", 0.0)
+    total = wall_run + wall_an
+    cpu = sim_s + write_s
+    result = {
+        "runs": runs, "cells": 20, "wall_run_s": wall_run, "wall_analysis_s": wall_an,
+        "wall_total_s": total, "peak_rss_run_bytes": peak_run, "peak_rss_analysis_bytes": peak_an,
+        "worker_simulate_cpu_s": sim_s, "worker_write_cpu_s": write_s,
+        # worker seconds are summed over both workers; their shares apply to the run's wall time
+        "simulation_wall_s_est": wall_run * (sim_s / cpu) if cpu else None,
+        "writing_wall_s_est": wall_run * (write_s / cpu) if cpu else None,
+        "writing_fraction_of_total": (wall_run * (write_s / cpu) / total) if cpu else None,
+    }
+    print(f"  sweep: run {wall_run:.0f} s + analysis {wall_an:.0f} s = {total:.0f} s; "
+          f"peak RSS {max(peak_run, peak_an) / 2**30:.2f} GiB", flush=True)
+    return result
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--out", type=Path, default=ROOT / "bench" / "results")
+    ap.add_argument("--sweep-runs", type=int, default=100)
+    ap.add_argument("--skip-sweep", action="store_true")
+    ap.add_argument("--workdir", type=Path, default=None, help="where the sweep is written (default: a temp dir)")
+    args = ap.parse_args(argv)
+    args.out.mkdir(parents=True, exist_ok=True)
+    import numba
+
+    result = {"machine": {"platform": platform.platform(), "python": platform.python_version(),
+                          "cpus": os.cpu_count(), "numpy": np.__version__, "numba": numba.__version__},
+              "started": time.strftime("%Y-%m-%dT%H:%M:%S%z")}
+    print("bench: preparing mid-run beliefs (scenario 1, LSLA 3x3, 250 s, 100 runs)", flush=True)
+    beliefs = realistic_beliefs(100)
+    print("bench: LSLA single-vehicle decision latency", flush=True)
+    result["lsla_latency"] = bench_lsla_latency(beliefs)
+    print("bench: node-by-node filterpy 2.0.0 vs ours", flush=True)
+    result["filterpy_comparison"] = bench_filterpy(beliefs)
+    print("bench: batched throughput (100 runs deciding together)", flush=True)
+    result["batched"] = bench_batched(beliefs)
+    print("bench: RIG replan time vs samples", flush=True)
+    result["rig"] = bench_rig(beliefs)
+    decision_time_figure(result["lsla_latency"], result["rig"], args.out / "decision_time.png")
+    if not args.skip_sweep:
+        print(f"bench: full Tables 2-3 sweep with {args.sweep_runs} runs per cell", flush=True)
+        workdir = args.workdir or Path(tempfile.mkdtemp(prefix="aoa-bench-"))
+        try:
+            result["sweep"] = bench_sweep(args.sweep_runs, workdir)
+        finally:
+            if args.workdir is None:
+                shutil.rmtree(workdir, ignore_errors=True)
+    result["finished"] = time.strftime("%Y-%m-%dT%H:%M:%S%z")
+    path = args.out / "bench.json"
+    path.write_text(json.dumps(result, indent=2))
+    print(f"bench: wrote {path}")
+    from report import markdown
+
+    print(markdown(result))
+
+
+if __name__ == "__main__":
+    main()

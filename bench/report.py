@@ -1,0 +1,54 @@
+"""Render bench/results/bench.json as the README's performance table (against the targets)."""
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+
+
+def _ms(s):
+    return f"{1e3 * s:.2f} ms"
+
+
+def markdown(result: dict) -> str:
+    lines = ["| measure | target | measured | verdict |", "|---|---|---|---|"]
+    lat = {(r["l"], r["m"]): r for r in result.get("lsla_latency", [])}
+    if (4, 7) in lat:
+        r = lat[(4, 7)]
+        lines.append(f"| LSLA l=4, m=7 decision, one vehicle (median, p25-p75) | <= 3 ms | "
+                     f"{_ms(r['median_s'])} ({_ms(r['p25_s'])}-{_ms(r['p75_s'])}) | "
+                     f"{'met' if r['median_s'] <= 3e-3 else 'missed'} |")
+    for r in result.get("filterpy_comparison", []):
+        target = ">= 300x" if (r["l"], r["m"]) == (4, 7) else "-"
+        verdict = ("met" if r["speedup_vs_filterpy"] >= 300 else "missed") if target != "-" else "-"
+        lines.append(f"| speed-up vs node-by-node filterpy, l={r['l']}, m={r['m']} "
+                     f"(filterpy {_ms(r['filterpy_median_s'])}, ours {_ms(r['ours_median_s'])}, "
+                     f"numpy backend {_ms(r['numpy_backend_median_s'])}; same turn rate: {r['same_turn_rate']}) | "
+                     f"{target} | {r['speedup_vs_filterpy']:.0f}x | {verdict} |")
+    for r in result.get("batched", []):
+        lines.append(f"| batched throughput, l={r['l']}, m={r['m']}, {r['runs']} runs | - | "
+                     f"{r['node_evaluations_per_s']:.3g} node evaluations/s | - |")
+    sw = result.get("sweep")
+    if sw:
+        total = sw["wall_total_s"]
+        lines.append(f"| full Tables 2-3 sweep ({sw['runs']} runs x 20 cells) + analysis, wall | <= 300 s | "
+                     f"{total:.0f} s (run {sw['wall_run_s']:.0f} s, analysis {sw['wall_analysis_s']:.0f} s) | "
+                     f"{'met' if total <= 300 else 'missed'} |")
+        if sw.get("writing_fraction_of_total") is not None:
+            f = sw["writing_fraction_of_total"]
+            lines.append(f"| MCAP writing share of the sweep | <= 15 % | {100 * f:.1f} % | "
+                         f"{'met' if f <= 0.15 else 'missed'} |")
+        peak = max(sw["peak_rss_run_bytes"], sw["peak_rss_analysis_bytes"]) / 2**30
+        lines.append(f"| peak memory (RSS of all processes) | <= 2 GiB | {peak:.2f} GiB | "
+                     f"{'met' if peak <= 2 else 'missed'} |")
+    rig = result.get("rig", [])
+    if rig:
+        lines.append("")
+        lines.append("RIG replan time per vehicle (median): " + ", ".join(
+            f"r_near={r['r_near']:g} n={r['n_samples']}: {_ms(r['median_s'])}" for r in rig))
+    return "\n".join(lines)
+
+
+if __name__ == "__main__":
+    path = Path(sys.argv[1]) if len(sys.argv) > 1 else Path(__file__).resolve().parent / "results" / "bench.json"
+    print(markdown(json.loads(path.read_text())))
