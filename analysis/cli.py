@@ -126,7 +126,10 @@ def analyze_cell(cell_dir, window_s: float | None = None, band: float = M.DEFAUL
     (path / "metrics.json").write_text(json.dumps(out, indent=2, allow_nan=False) + "\n")
     _write_series(path / "series.csv", cm.series)
     if figures:
-        _cell_figures(path, cell, cm, out)
+        try:
+            _cell_figures(path, cell, cm, out)
+        except Exception as exc:  # noqa: BLE001 - figures must not cost the numbers
+            print(f"{PROG}: {path}: figures failed: {type(exc).__name__}: {exc}", file=sys.stderr)
     return out, cell
 
 
@@ -281,16 +284,13 @@ def main(argv=None) -> int:
         print(to_terminal(t), end="")
     if tables:
         print(f"\nwrote {root}/table2.{{md,csv,tex}} and table3.{{md,csv,tex}}")
+    figure_error = None
     if not args.no_figures and ok:
-        from . import figures as F
-        rows = [m for _, m in ok]
-        labels = [m["label"] for m in rows]
-        if len(set(labels)) < len(labels):  # cells differ in more than the planner
-            labels = [rel for rel, _ in ok]
-        F.avg_objective_bars(rows, labels, root / "avg_objective.png", root.name)
-        F.decision_time_figure(rows, root / "decision_time.png", root.name)
-        for t in tables:
-            F.table_heatmap(t, root / f"{t['which']}_heatmap.png")
+        try:
+            _sweep_figures(root, ok, tables)
+        except Exception as exc:  # noqa: BLE001 - figures must not cost the numbers
+            figure_error = f"{root}: sweep figures failed: {type(exc).__name__}: {exc}"
+            print(f"{PROG}: {figure_error}", file=sys.stderr)
     failed = [(rel, err) for rel, m, err in results if m is None]
     if not ok:
         return _fail(f"{root}: none of the {n} cells could be analysed", 1)
@@ -298,7 +298,20 @@ def main(argv=None) -> int:
         print(f"{PROG}: {len(failed)} of {n} cells could not be analysed: "
               + ", ".join(rel for rel, _ in failed), file=sys.stderr)
         return 1
-    return 0
+    return 1 if figure_error else 0
+
+
+def _sweep_figures(root: Path, ok: list, tables: list) -> None:
+    from . import figures as F
+
+    rows = [m for _, m in ok]
+    labels = [m["label"] for m in rows]
+    if len(set(labels)) < len(labels):  # cells differ in more than the planner
+        labels = [rel for rel, _ in ok]
+    F.avg_objective_bars(rows, labels, root / "avg_objective.png", root.name)
+    F.decision_time_figure(rows, root / "decision_time.png", root.name)
+    for t in tables:
+        F.table_heatmap(t, root / f"{t['which']}_heatmap.png")
 
 
 #: Alias: an older pyproject named the console script ``analysis.cli:analyze_main``, and a

@@ -247,6 +247,7 @@ def table_heatmap(table: dict, path) -> Path:
     fig, ax = _new((1.3 * len(cols) + 2.5, 0.9 * len(rows) + 1.8))
     masked = np.ma.masked_invalid(Z)
     cmap = matplotlib.colormaps["viridis"].with_extremes(bad="0.85")
+    fmt = table["fmt"]
     # one colour scale for ours and the paper's values, so colours compare with the paper
     both = [v for v in Z[np.isfinite(Z)]] + [e["paper"] for e in ent.values() if e["paper"] is not None]
     vmin, vmax = (min(both), max(both)) if both else (0.0, 1.0)

@@ -386,9 +386,19 @@ def summarize(t, truth, estimate, covariance, decision_time_s=None, pcrlb_series
                                                "resamples have a singular error covariance")
             ci = [_finite_or_none(v) for v in br.settling_time_ci]
             sc["settling_time_ci"] = ci if None not in ci else None
+            st_est = sc["settling_time_s"]
             if sc["settling_time_ci"] is None:
                 missing["settling_time_ci"] = (f"{100 * br.unsettled_fraction:.0f}% of bootstrap "
                                                "resamples never settle")
+            elif st_est is not None and not (ci[0] <= st_est <= ci[1]):
+                # A resampled A_k series carries the resampling noise on top of the sample's,
+                # so it leaves the band later: the replicates then say nothing about the
+                # estimate's spread. Do not print an interval that misleads.
+                sc["settling_time_ci"] = None
+                missing["settling_time_ci"] = (
+                    f"bootstrap unreliable: the estimate {st_est:g} s lies outside the "
+                    f"resamples' 95% range [{ci[0]:g}, {ci[1]:g}] s (resampled A_k is noisier "
+                    "and leaves the band later)")
             sc["bootstrap_unsettled_fraction"] = br.unsettled_fraction
         else:
             missing["avg_objective_ci"] = missing["settling_time_ci"] = "bootstrap disabled (--bootstrap 0)"

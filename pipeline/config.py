@@ -596,6 +596,9 @@ def _translate_hydra(exc: BaseException, overrides: list[str]) -> ConfigError:
             rule = f"unknown option {option!r}"
             if options:
                 rule += f" (choose from {options})"
+            where = re.match(r"In '([^']+)': Could not (?:find|load)", str(exc))
+            if where and where.group(1) != "config":  # named by a config file, not by you
+                rule += f" (named in {where.group(1)}.yaml's defaults)"
             return ConfigError(group.replace("/", "."), rule)
         return ConfigError("config", f"cannot find config {missing!r}")
     if isinstance(exc, OverrideParseException):
@@ -642,7 +645,6 @@ class _Composer:
         from hydra._internal.utils import create_config_search_path
         from hydra.core.global_hydra import GlobalHydra
         from hydra.core.hydra_config import HydraConfig
-        from hydra.core.override_parser.types import QuotedString  # noqa: F401 (import check)
         from hydra.initialize import get_gh_backup
         from hydra.core.config_search_path import SearchPathQuery
 
@@ -743,7 +745,9 @@ def precheck(argv: list[str]) -> list[dict]:
             params = base.hydra.sweeper.get("params") or {}
             lines = [f"{k}={v}" for k, v in params.items()] + list(base.hydra.overrides.task)
             try:
-                swept = parser.parse_overrides(lines)
+                # with the config loader, so that glob(...) over a group expands too
+                swept = OverridesParser.create(config_loader=composer.hydra.config_loader) \
+                    .parse_overrides(lines)
                 batches = BasicSweeper.split_arguments(swept, None)[0]
             except HydraException as exc:
                 raise ConfigError("hydra.sweeper.params", str(exc).splitlines()[0]) from None

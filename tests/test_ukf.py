@@ -193,14 +193,13 @@ def test_predict_update_match_filterpy(redraw):
     assert n_seam_heading >= N_CASES // 4 and n_seam_bearing >= N_CASES // 8
 
 
-def test_report_max_error_vs_filterpy(capsys):
-    """Prints the largest relative errors of the two filterpy tests (run with -s)."""
+def test_report_max_error_vs_filterpy():
+    """Prints the largest relative errors of the two filterpy tests (visible with -s)."""
     if not _MAX_ERR:
         pytest.skip("run together with test_predict_update_match_filterpy")
-    with capsys.disabled():
-        for (redraw, k), v in sorted(_MAX_ERR.items()):
-            print(f"\n  max rel err vs filterpy (redraw={redraw}) {k}: {v:.2e}", end="")
-        print()
+    for (redraw, k), v in sorted(_MAX_ERR.items()):
+        print(f"max rel err vs filterpy (redraw={redraw}) {k}: {v:.2e}")
+    assert max(_MAX_ERR.values()) < 1e-10
 
 
 def test_redraw_option_changes_update():
