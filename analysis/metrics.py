@@ -299,6 +299,10 @@ def bootstrap(e, t, window_s: float, band: float = DEFAULT_BAND,
 
     The average objective gets the log-scale basic interval (:func:`log_basic_interval`);
     the settling time, a time on a grid with no scale structure, the percentile interval.
+    Caveat (seen on real scenario-1 runs): a resampled ``A_k`` series carries resampling
+    noise on top of the sample's, so it leaves the band later and the settling replicates
+    sit late; :func:`summarize` withholds the settling interval when it excludes the
+    estimate.
     """
     reps = bootstrap_objective(e, n_boot=n_boot, seed=seed)
     avg = window_mean(reps, t, window_s)

@@ -317,7 +317,7 @@ def _find_target(node: Any, path: str) -> Optional[str]:
 
 
 def _planner_schema(name: Any) -> type:
-    if name not in PLANNER_SCHEMAS:
+    if not isinstance(name, str) or name not in PLANNER_SCHEMAS:
         raise ConfigError("planner.name", f"unknown planner {name!r} (choose from "
                           f"{', '.join(sorted(PLANNER_SCHEMAS))})")
     return PLANNER_SCHEMAS[name]

@@ -742,8 +742,16 @@ def _execute(handle: _ExecutorHandle, config: dict, cell: Path, todo: list[list[
     in_flight: dict[cf.Future, tuple[list[int], bool]] = {}  # future -> (batch, isolated)
     cell_s = str(cell)
 
-    def submit(batch: list[int], isolated: bool) -> None:
-        in_flight[handle.executor.submit(run_batch, config, cell_s, batch)] = (batch, isolated)
+    def submit(batch: list[int], isolated: bool) -> bool:
+        try:
+            fut = handle.executor.submit(run_batch, config, cell_s, batch)
+        except cf.BrokenExecutor:
+            # the pool died since the last wait: this batch never ran; the futures in
+            # flight report the break below
+            (suspects if isolated else queue).appendleft(batch)
+            return False
+        in_flight[fut] = (batch, isolated)
+        return True
 
     def lost(batch: list[int], exc: BaseException) -> dict[int, dict]:
         msg = f"worker process died while simulating {_runs_text(batch)} ({type(exc).__name__})"
@@ -762,7 +770,11 @@ def _execute(handle: _ExecutorHandle, config: dict, cell: Path, todo: list[list[
                 submit(suspects.popleft(), True)
         else:
             while queue and len(in_flight) < handle.in_flight:
-                submit(queue.popleft(), False)
+                if not submit(queue.popleft(), False):
+                    break
+        if not in_flight:  # broken before anything could be submitted
+            handle.recreate()
+            continue
         done, _ = cf.wait(list(in_flight), return_when=cf.FIRST_COMPLETED)
         broken: list[tuple[list[int], bool, BaseException]] = []
         for fut in done:
