@@ -138,6 +138,7 @@ def simulate(scenario: Scenario, planner: Planner, ukf: UKFParams, seed: int, ru
         failed_step=np.full(N, -1, dtype=int),
     )
     out.truth[:, 0] = scenario.x0
+    out.truth[:, 0, 2] = wrap(scenario.x0[2])
     mean = scenario.x0 + np.stack([d["initial_error"] for d in draws])
     mean[:, 2] = wrap(mean[:, 2])
     cov = np.broadcast_to(scenario.P0, (N, 3, 3)).copy()

@@ -149,14 +149,21 @@ def versions() -> dict[str, str | None]:
 
 
 def git_commit() -> str | None:
-    """HEAD commit of the repository holding this package, or None (no git, no repo)."""
+    """HEAD commit of the checkout this module runs from, or None (no git, not a checkout —
+    e.g. an installed wheel, even one inside some other repository)."""
+    here = Path(__file__).resolve()
     try:
-        res = subprocess.run(["git", "rev-parse", "HEAD"], cwd=Path(__file__).resolve().parent,
+        res = subprocess.run(["git", "rev-parse", "--show-toplevel", "HEAD"], cwd=here.parent,
                              capture_output=True, text=True, timeout=10)
     except (OSError, subprocess.SubprocessError):
         return None
-    sha = res.stdout.strip()
-    return sha if res.returncode == 0 and re.fullmatch(r"[0-9a-f]{40}", sha) else None
+    lines = res.stdout.split("\n")
+    if res.returncode != 0 or len(lines) < 2:
+        return None
+    top, sha = Path(lines[0].strip()), lines[1].strip()
+    if (top / "pipeline" / here.name).resolve() != here:
+        return None
+    return sha if re.fullmatch(r"[0-9a-f]{40}", sha) else None
 
 
 def parse_faults(spec: str | None) -> dict[int, str]:
@@ -241,6 +248,7 @@ def run_batch(config: dict, cell_dir: str, runs: list[int]) -> list[tuple[int, d
 
     # (list of runs, Trajectory or None, error) per simulate() call
     parts: list[tuple[list[int], Any, str | None]] = []
+    t_sim = time.perf_counter()
     try:
         parts.append((runs, _simulate_batch(scenario, planner, ukf, seed, runs, faults), None))
     except Exception as exc:  # noqa: BLE001 — isolate the culprit, the others must finish
@@ -253,6 +261,7 @@ def run_batch(config: dict, cell_dir: str, runs: list[int]) -> list[tuple[int, d
                                   None))
                 except Exception as exc_r:  # noqa: BLE001
                     parts.append(([r], None, _one_line(exc_r)))
+    sim_share = (time.perf_counter() - t_sim) / len(runs)
 
     out: list[tuple[int, dict]] = []
     for part_runs, traj, err in parts:
@@ -260,6 +269,7 @@ def run_batch(config: dict, cell_dir: str, runs: list[int]) -> list[tuple[int, d
             if traj is None:
                 out.append((r, _status("failed", r, err)))
                 continue
+            t_write = time.perf_counter()
             err_j = traj.error[j]
             failed_step = -1 if traj.failed_step is None else int(traj.failed_step[j])
             try:
@@ -272,12 +282,13 @@ def run_batch(config: dict, cell_dir: str, runs: list[int]) -> list[tuple[int, d
             except Exception as exc:  # noqa: BLE001
                 out.append((r, _status("failed", r, "writing the log failed: " + _one_line(exc))))
                 continue
-            if err_j is None:
-                out.append((r, _status("ok", r)))
-            else:
-                st = _status("failed", r, str(err_j))
+            st = _status("ok", r) if err_j is None else _status("failed", r, str(err_j))
+            if err_j is not None:
                 st["file"] = run_file_name(r)
-                out.append((r, st))
+            # worker seconds spent on this run: its share of the batch simulation, its write
+            st["simulate_s"] = sim_share
+            st["write_s"] = time.perf_counter() - t_write
+            out.append((r, st))
     return out
 
 
@@ -379,8 +390,8 @@ class Progress:
     when stderr is a TTY, else ``log``).
     """
 
-    def __init__(self, mode: str = "auto", log_every_s: float = 10.0, *, sweep_runs: int | None = None,
-                 sweep_cells: int | None = None, stream=None):
+    def __init__(self, mode: str = "auto", log_every_s: float = 10.0, *,
+                 sweep_runs: int | None = None, sweep_cells: int | None = None, stream=None):
         self.stream = stream if stream is not None else sys.stderr
         if mode == "auto":
             isatty = getattr(self.stream, "isatty", None)
@@ -413,7 +424,9 @@ class Progress:
                                        file=self.stream, position=0, dynamic_ncols=True)
             if self._sweep_bar is not None:
                 self._sweep_bar.update(done)
-            self._bar = tqdm(total=self.total, initial=done, desc=self._cell_desc(), unit="run",
+            desc = self._cell_desc()
+            desc = desc if len(desc) <= 60 else desc[:59] + "…"
+            self._bar = tqdm(total=self.total, initial=done, desc=desc, unit="run",
                              file=self.stream, position=1 if multi else 0, leave=False,
                              dynamic_ncols=True)
 
@@ -454,6 +467,17 @@ class Progress:
             msg += f" | sweep {self.sweep_done}/{self.sweep_runs} runs, ETA {seta}"
         print(msg, file=self.stream, flush=True)
 
+    def write(self, message: str, file=None) -> None:
+        """Print a line without tearing the bars (tqdm.write clears and redraws them)."""
+        file = file if file is not None else sys.stdout
+        if self.mode == "bar":
+            from tqdm import tqdm
+
+            tqdm.write(message, file=file)
+            file.flush()
+        else:
+            print(message, file=file, flush=True)
+
     def end_cell(self) -> None:
         if self.mode == "bar" and self._bar is not None:
             self._bar.close()
@@ -482,6 +506,19 @@ def default_workers() -> int:
         return max(1, len(os.sched_getaffinity(0)))
     except (AttributeError, OSError):
         return max(1, os.cpu_count() or 1)
+
+
+def _quiet_interrupt(signum, frame):  # pragma: no cover - runs in a worker on Ctrl-C
+    os._exit(130)
+
+
+def _init_local_worker() -> None:
+    """Local pool initializer: on Ctrl-C (SIGINT to the process group) a worker exits at
+    once and quietly instead of printing a KeyboardInterrupt traceback; aoa-run itself
+    records the interrupted runs as pending."""
+    import signal
+
+    signal.signal(signal.SIGINT, _quiet_interrupt)
 
 
 def _limit_worker_threads() -> None:
@@ -522,7 +559,8 @@ class _ExecutorHandle:
     def _new_pool(self):
         _limit_worker_threads()
         return cf.ProcessPoolExecutor(max_workers=self.workers,
-                                      mp_context=multiprocessing.get_context(MP_START_METHOD))
+                                      mp_context=multiprocessing.get_context(MP_START_METHOD),
+                                      initializer=_init_local_worker)
 
     def recreate(self) -> None:
         self.executor.shutdown(wait=False, cancel_futures=True)
@@ -607,7 +645,8 @@ class Session:
 
     def progress(self, runner: dict) -> Progress:
         if self._progress is None:
-            self._progress = Progress(runner.get("progress", "auto"), runner.get("log_every_s", 10.0),
+            self._progress = Progress(runner.get("progress", "auto"),
+                                      runner.get("log_every_s", 10.0),
                                       sweep_runs=self.sweep_runs, sweep_cells=self.sweep_cells,
                                       stream=self.stream)
         return self._progress
@@ -683,6 +722,8 @@ def run_cell(config: dict, cell_dir: str | os.PathLike, *, session: Session | No
 
     def save(finished: bool = False) -> None:
         record["runs_status"] = {str(r): status[r] for r in sorted(status)}
+        record["timing"] = {key: sum(float(st.get(key, 0.0)) for st in status.values())
+                            for key in ("simulate_s", "write_s")}
         if finished:
             record["finished"] = sess_rec["finished"] = _now()
         write_json_atomic(cell / CELL_FILE, record)
@@ -718,13 +759,13 @@ def run_cell(config: dict, cell_dir: str | os.PathLike, *, session: Session | No
                         wall_s=time.monotonic() - t0, errors=errors)
     session.failed += result.failed
     session.results.append(result)
-    print(f"aoa-run: cell {cell}: {result.ok}/{runs} runs ok, {result.failed} failed "
-          f"({result.kept} kept, {result.computed} computed) in {result.wall_s:.1f} s", flush=True)
+    progress.write(f"aoa-run: cell {cell}: {result.ok}/{runs} runs ok, {result.failed} failed "
+                   f"({result.kept} kept, {result.computed} computed) in {result.wall_s:.1f} s")
     for r, err in list(errors.items())[:10]:
-        print(f"aoa-run:   run {r} failed: {err}", file=sys.stderr, flush=True)
+        progress.write(f"aoa-run:   run {r} failed: {err}", file=sys.stderr)
     if len(errors) > 10:
-        print(f"aoa-run:   ... and {len(errors) - 10} more failed runs (see {cell / CELL_FILE})",
-              file=sys.stderr, flush=True)
+        progress.write(f"aoa-run:   ... and {len(errors) - 10} more failed runs "
+                       f"(see {cell / CELL_FILE})", file=sys.stderr)
     return result
 
 
@@ -784,7 +825,7 @@ def _execute(handle: _ExecutorHandle, config: dict, cell: Path, todo: list[list[
             except cf.BrokenExecutor as exc:
                 broken.append((batch, isolated, exc))
                 continue
-            except Exception as exc:  # noqa: BLE001 — infrastructure (Dask KilledWorker, pickling, ...)
+            except Exception as exc:  # noqa: BLE001 — infrastructure: Dask KilledWorker, pickling
                 progress.advance(0, len(batch))
                 msg = f"batch of {_runs_text(batch)} lost: {_one_line(exc)}"
                 yield {r: _status("failed", r, msg) for r in batch}

@@ -19,6 +19,8 @@ from importlib.metadata import version
 from pathlib import Path
 
 import numpy as np
+
+from aoa_ipp.angles import wrap
 import pytest
 
 from pipeline.config import config_hash
@@ -58,6 +60,21 @@ def same_runs(a: Path, b: Path, runs: int) -> bool:
     return all(step_messages_equal(a / run_file_name(r), b / run_file_name(r)) for r in range(runs))
 
 
+def wait_for_ok_runs(proc, cell: Path, n: int, timeout: float = 120) -> None:
+    """Poll cell.json (written atomically) until n runs are ok; the process must live."""
+    deadline = time.monotonic() + timeout
+    while True:
+        assert proc.poll() is None, proc.communicate()
+        assert time.monotonic() < deadline, f"fewer than {n} runs completed"
+        try:
+            done = [st for st in record(cell)["runs_status"].values() if st["status"] == "ok"]
+        except (FileNotFoundError, json.JSONDecodeError):
+            done = []
+        if len(done) >= n:
+            return
+        time.sleep(0.05)
+
+
 # ---------------------------------------------------------------------------- the sweep
 
 def test_multirun_sweep_writes_complete_cells(tmp_path):
@@ -91,8 +108,9 @@ def test_multirun_sweep_writes_complete_cells(tmp_path):
                                                               "mcap", "rerun-sdk", "aoa-ipp")}}
         assert rec["git_commit"] is None or re.fullmatch(r"[0-9a-f]{40}", rec["git_commit"])
         assert rec["started"] <= rec["finished"]
-        assert rec["runs_status"] == {str(r): {"status": "ok", "file": run_file_name(r),
-                                               "error": None} for r in range(3)}
+        assert {r: {k: st[k] for k in ("status", "file", "error")}
+                for r, st in rec["runs_status"].items()} == {
+            str(r): {"status": "ok", "file": run_file_name(r), "error": None} for r in range(3)}
 
         s = cfg["scenario"]
         turn_rates = np.linspace(-s["omega_max"], s["omega_max"], m)
@@ -111,7 +129,7 @@ def test_multirun_sweep_writes_complete_cells(tmp_path):
                 "objective": (K1,), "decision_time_s": (K1,), "plan": (K1, 1, 2)}
             assert a["heard"].dtype == bool
             np.testing.assert_array_equal(a["t"], np.arange(K1) * s["T"])
-            np.testing.assert_array_equal(a["truth"][0], s["x0"])
+            np.testing.assert_array_equal(a["truth"][0], [*s["x0"][:2], wrap(s["x0"][2])])
             np.testing.assert_array_equal(a["covariance"][0], np.diag(s["P0"]))
             cov = a["covariance"]
             np.testing.assert_array_equal(cov, np.swapaxes(cov, -1, -2))  # symmetrized
@@ -174,6 +192,22 @@ def test_results_do_not_depend_on_executor_workers_or_batches(tmp_path, dask_clu
     assert same_runs(tmp_path / "w1", tmp_path / "dask", 4)
 
 
+def test_a_batch_that_kills_dask_workers_fails_alone(tmp_path, monkeypatch):
+    distributed = pytest.importorskip("distributed")
+    monkeypatch.setenv(FAULT_ENV, "exit@1")  # the Dask workers (and their restarts) see it
+    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
+                                  host="127.0.0.1", dashboard_address=None,
+                                  silence_logs=50) as cluster:
+        res = aoa_run(*TINY, "planner.m=3", "runs=3", "runner=dask",
+                      f"runner.address={cluster.scheduler_address}", "runner.batch_size=1",
+                      f"out={tmp_path / 'c'}", cwd=tmp_path)  # aoa-run itself: no fault set
+    assert res.returncode == 3, res.stderr
+    status = record(tmp_path / "c")["runs_status"]
+    assert [status[str(r)]["status"] for r in range(3)] == ["ok", "failed", "ok"]
+    # the scheduler retried the task on other workers before giving up
+    assert status["1"]["error"].startswith("batch of run 1 lost: KilledWorker: ")
+
+
 # ---------------------------------------------------------------------------- resume
 
 def test_resume_after_sigkill_of_the_process_group(tmp_path):
@@ -186,18 +220,7 @@ def test_resume_after_sigkill_of_the_process_group(tmp_path):
                             env=clean_env(**{FAULT_ENV: "hang@8"}), start_new_session=True,
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
-        deadline = time.monotonic() + 120
-        while True:
-            assert proc.poll() is None, proc.communicate()
-            assert time.monotonic() < deadline, "no runs completed"
-            try:
-                done = [r for r, st in record(killed)["runs_status"].items()
-                        if st["status"] == "ok"]
-            except (FileNotFoundError, json.JSONDecodeError):
-                done = []
-            if len(done) >= 3:
-                break
-            time.sleep(0.05)
+        wait_for_ok_runs(proc, killed, 3)
     finally:
         os.killpg(proc.pid, signal.SIGKILL)
         proc.communicate()
@@ -223,6 +246,38 @@ def test_resume_after_sigkill_of_the_process_group(tmp_path):
     res = aoa_run(*args, f"out={ref}", cwd=tmp_path)
     assert res.returncode == 0, res.stderr
     assert same_runs(killed, ref, runs)
+
+
+def test_ctrl_c_stops_everything_and_leaves_a_consistent_record(tmp_path):
+    cell = tmp_path / "c"
+    args = [*TINY, "planner.m=3", "runs=4", "runner.workers=2", "runner.batch_size=1",
+            f"out={cell}"]
+    proc = subprocess.Popen(aoa_run_cmd() + args, cwd=tmp_path,
+                            env=clean_env(**{FAULT_ENV: "hang@1"}), start_new_session=True,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        wait_for_ok_runs(proc, cell, 3)   # runs 0, 2, 3; run 1 hangs its worker
+        os.killpg(proc.pid, signal.SIGINT)  # what Ctrl-C in a terminal does
+        _, err = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.communicate()
+    assert proc.returncode == 130
+    assert "aoa-run: error: interrupted; run the same command again to resume" in err
+    assert "Traceback" not in err
+    rec = record(cell)
+    assert rec["finished"] is None
+    assert {r: st["status"] for r, st in rec["runs_status"].items()} == {
+        "0": "ok", "1": "pending", "2": "ok", "3": "ok"}
+    deadline = time.monotonic() + 30  # the workers exit too (they are not orphaned)
+    while True:
+        try:
+            os.killpg(proc.pid, 0)
+        except ProcessLookupError:
+            break
+        assert time.monotonic() < deadline, "worker processes outlived aoa-run"
+        time.sleep(0.05)
 
 
 # ---------------------------------------------------------------------------- failures

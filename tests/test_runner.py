@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import io
 import json
-import os
 import re
 from pathlib import Path
 
@@ -23,6 +22,11 @@ from pipeline.runner import (CELL_FORMAT, FAULT_ENV, MP_START_METHOD, CellConfli
                              run_file_name, write_json_atomic)
 
 VERSION_KEYS = {"python", "numpy", "scipy", "hydra-core", "mcap", "rerun-sdk", "aoa-ipp"}
+
+
+def core(status: dict) -> dict:
+    """A run's status without its timing fields (simulate_s, write_s)."""
+    return {k: status[k] for k in ("status", "file", "error")}
 
 
 def make_config(out, runs=4, planner=None, estimator=None, **runner):
@@ -65,6 +69,14 @@ def test_batches_are_aligned_blocks_of_consecutive_runs(size):
         batches([0], 0)
 
 
+def test_run_file_names_agree_with_the_log_module():
+    from pipeline import logs
+
+    assert [run_file_name(r) for r in (0, 7, 123, 12345)] == [logs.run_file_name(r)
+                                                              for r in (0, 7, 123, 12345)]
+    assert run_file_name(7) == "run_0007.mcap"
+
+
 def test_parse_faults():
     assert parse_faults(None) == {}
     assert parse_faults("") == {}
@@ -105,7 +117,7 @@ def test_cell_holds_what_simulate_computes_and_a_complete_record(tmp_path, sessi
 
     rec = record(cell)
     assert set(rec) == {"format", "config", "config_hash", "seed", "runs", "versions",
-                        "git_commit", "started", "finished", "runs_status", "sessions",
+                        "git_commit", "started", "finished", "runs_status", "sessions", "timing",
                         "overrides"}
     assert rec["format"] == CELL_FORMAT
     assert rec["config"] == cfg and rec["config_hash"] == config_hash(cfg)
@@ -113,8 +125,10 @@ def test_cell_holds_what_simulate_computes_and_a_complete_record(tmp_path, sessi
     assert set(rec["versions"]) == VERSION_KEYS and rec["versions"]["numpy"] == np.__version__
     assert rec["git_commit"] is None or re.fullmatch(r"[0-9a-f]{40}", rec["git_commit"])
     assert rec["started"] <= rec["finished"]
-    assert rec["runs_status"] == {str(r): {"status": "ok", "file": run_file_name(r), "error": None}
-                                  for r in range(5)}
+    assert {r: core(st) for r, st in rec["runs_status"].items()} == {
+        str(r): {"status": "ok", "file": run_file_name(r), "error": None} for r in range(5)}
+    assert all(st["simulate_s"] > 0 and st["write_s"] > 0 for st in rec["runs_status"].values())
+    assert rec["timing"]["simulate_s"] > 0 and rec["timing"]["write_s"] > 0
     assert sorted(p.name for p in cell.iterdir()) == ["cell.json"] + [run_file_name(r)
                                                                       for r in range(5)]
 
@@ -223,7 +237,7 @@ def test_filter_faults_are_recorded_with_their_logs(tmp_path, session):
         st = rec["runs_status"][str(r)]
         log = read_run(cell / run_file_name(r))
         if r in bad:
-            assert st == {"status": "failed", "file": run_file_name(r), "error": direct.error[r]}
+            assert core(st) == {"status": "failed", "file": run_file_name(r), "error": direct.error[r]}
             assert (log.status, log.error, log.failed_step) == ("failed", direct.error[r],
                                                                 direct.failed_step[r])
         else:

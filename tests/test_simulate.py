@@ -55,7 +55,8 @@ def test_trajectory_contract_shapes_and_prior_step():
     assert not tr.heard[:, 0].any() and np.isnan(tr.bearings[:, 0]).all()
     assert np.array_equal(np.isnan(tr.bearings[:, 1:]), ~tr.heard[:, 1:])
     assert np.allclose(tr.covariance[:, 0], sc.P0)
-    assert np.array_equal(tr.truth[:, 0], np.broadcast_to(sc.x0, (2, 3)))
+    assert np.array_equal(tr.truth[:, 0, :2], np.broadcast_to(sc.x0[:2], (2, 2)))
+    assert np.all(tr.truth[:, 0, 2] == -np.pi)  # pi wrapped to [-pi, pi)
     # loiter applies omega_max, and the true heading changes by T*omega plus process noise
     assert np.all(tr.omega == sc.model.omega_max)
     assert np.all(np.abs(tr.bearings[np.isfinite(tr.bearings)]) <= np.pi)
