@@ -5,6 +5,8 @@ BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed-stamp
 RUNS   ?= 100
 OUT    ?= results
+CI_OUT ?= results/ci
+CI_EXPERIMENTS := ci_s1 ci_s4 ci_s4_lsla
 export RERUN_ANALYTICS := 0
 
 .DEFAULT_GOAL := help
@@ -34,6 +36,16 @@ sweep: $(STAMP)  ## reproduce the paper's Tables 2-3 (scenario 1, l=1..4 x m=3..
 
 analyze: $(STAMP)  ## analyze the sweep in $(OUT)/table2_3 again (tables, figures, metrics.json)
 	$(BIN)/aoa-analyze $(OUT)/table2_3
+
+ci-sweep: $(STAMP)  ## run the small fixed CI sweep (scenario 1 at l=1..3, m=3; scenario 4 shortened, LSLA and RIG)
+	@for e in $(CI_EXPERIMENTS); do $(BIN)/aoa-run -m experiment=$$e out=$(CI_OUT)/$$e runner.progress=log || exit $$?; done
+	$(BIN)/aoa-analyze $(CI_OUT) --no-figures
+
+check: ci-sweep  ## compare the CI sweep's metrics with baselines/ (non-zero exit on a regression)
+	$(BIN)/python -m analysis.baselines check $(CI_OUT) baselines
+
+baselines: ci-sweep  ## rewrite baselines/ from a fresh CI sweep (only after an intended change of results)
+	$(BIN)/python -m analysis.baselines write $(CI_OUT) baselines
 
 bench: $(STAMP)  ## benchmarks: decision latency, filterpy comparison, RIG, full sweep -> bench/results/bench.json
 	$(BIN)/python bench/bench.py --sweep-runs $(RUNS)
