@@ -37,7 +37,8 @@ sweep: $(STAMP)  ## reproduce the paper's Tables 2-3 (scenario 1, l=1..4 x m=3..
 analyze: $(STAMP)  ## analyze the sweep in $(OUT)/table2_3 again (tables, figures, metrics.json)
 	$(BIN)/aoa-analyze $(OUT)/table2_3
 
-ci-sweep: $(STAMP)  ## run the small fixed CI sweep (scenario 1 at l=1..3, m=3; scenario 4 shortened, LSLA and RIG)
+ci-sweep: $(STAMP)  ## run the small fixed CI sweep afresh (scenario 1 at l=1..3, m=3; scenario 4 shortened, LSLA and RIG)
+	rm -rf $(CI_OUT)
 	@for e in $(CI_EXPERIMENTS); do $(BIN)/aoa-run -m experiment=$$e out=$(CI_OUT)/$$e runner.progress=log || exit $$?; done
 	$(BIN)/aoa-analyze $(CI_OUT) --no-figures
 

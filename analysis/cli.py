@@ -115,8 +115,10 @@ def analyze_cell(cell_dir, window_s: float | None = None, band: float = M.DEFAUL
     out["missing"] = cm.missing
     out["nees_band"] = cm.scalars.get("nees_band")
     out["bootstrap"] = {"resamples": int(n_boot), "seed": int(seed),
-                        "avg_objective_method": "log-basic", "settling_time_method": "percentile",
-                        "unsettled_fraction": cm.scalars.get("bootstrap_unsettled_fraction")}
+                        "avg_objective_method": "bootstrap over runs, log-basic interval",
+                        "settling_time_method": "delete-d jackknife over runs (Shao & Wu 1989), "
+                                                f"d = {cm.scalars.get('jackknife_delete')}, 500 subsets",
+                        "settling_unsettled_fraction": cm.scalars.get("jackknife_unsettled_fraction")}
     out["pcrlb_range_term"] = True
     out["steps_note"] = "steps = K+1 logged time steps per run (k = 0 is the initial state)"
     out["label"] = label(desc)

@@ -206,33 +206,89 @@ def decision_time_ms(decision_time_s):
 
 
 # --------------------------------------------------------------------------- bootstrap
+def _objective_from_counts(e, counts_rows):
+    """``A_k`` of weighted resamples of the runs: (N, K+1, 3) and (R, N) counts -> (R, K+1).
+
+    Resample r takes run n ``counts[r, n]`` times (``sum_n counts[r, n] = N_r``). With errors
+    centred by their full-sample mean (the covariance is shift invariant, and the centring
+    avoids cancellation), ``S_r = (sum_n c_rn d_n d_n^T - N_r mbar mbar^T) / (N_r - 1)`` with
+    ``mbar = sum_n c_rn d_n / N_r``.
+    """
+    e = np.asarray(e, dtype=float)
+    n, K1 = e.shape[0], e.shape[1]
+    d = e - e.mean(axis=0, keepdims=True)
+    first = d.reshape(n, K1 * 3)
+    second = np.einsum("nki,nkj->nkij", d, d).reshape(n, K1 * 9)
+    out = []
+    for counts in counts_rows:
+        b = counts.shape[0]
+        size = counts.sum(axis=1)[:, None, None]
+        m = (counts @ first).reshape(b, K1, 3) / size
+        s2 = (counts @ second).reshape(b, K1, 3, 3)
+        S = (s2 - size[..., None] * m[..., :, None] * m[..., None, :]) / (size[..., None] - 1)
+        out.append(det3x3(S))
+    return np.concatenate(out) if out else np.empty((0, K1))
+
+
 def bootstrap_objective(e, n_boot: int = DEFAULT_BOOTSTRAP, seed: int = DEFAULT_SEED,
                         chunk: int = 250):
     """Bootstrap replicates of ``A_k`` resampling runs with replacement: (N, K+1, 3) -> (n_boot, K+1).
 
     Resample b draws N run indices with replacement (``numpy.random.default_rng(seed)``),
-    so results are repeatable. Vectorized through the resample counts ``c_bn``: with
-    errors centred by their full-sample mean (the covariance is shift invariant, and the
-    centring avoids cancellation), ``S_b = (sum_n c_bn d_n d_n^T - N mbar mbar^T) / (N - 1)``
-    with ``mbar = sum_n c_bn d_n / N``.
+    so results are repeatable; vectorized through the resample counts.
+    """
+    n = np.asarray(e).shape[0]
+    rng = np.random.default_rng(seed)
+
+    def chunks():
+        for start in range(0, n_boot, chunk):
+            b = min(chunk, n_boot - start)
+            idx = rng.integers(0, n, size=(b, n))
+            counts = np.zeros((b, n))
+            np.add.at(counts, (np.arange(b)[:, None], idx), 1.0)
+            yield counts
+
+    return _objective_from_counts(e, chunks())
+
+
+def jackknife_settling_interval(e, t, window_s: float, band: float = DEFAULT_BAND,
+                                n_subsets: int = 500, seed: int = DEFAULT_SEED,
+                                level: float = 0.95, delete: int | None = None):
+    """Delete-d jackknife interval of the settling time of ``A_k`` -> (lo, hi, d, unsettled).
+
+    Why not the bootstrap: the settling time is a threshold crossing of a *noisy* curve,
+    and a bootstrap resample (about 63 % distinct runs) has a noisier ``A_k`` than the
+    sample, so it leaves the band later and the replicates sit systematically late (on
+    scenario 1 the estimate ~100 s lay outside the resamples' 95 % range [116, 500] s).
+    Deleting ``d = round(sqrt(N))`` runs keeps the noise level nearly that of the sample;
+    the delete-d jackknife variance (Shao & Wu, Ann. Stat. 1989, consistent for
+    non-smooth statistics when d grows with N) is
+    ``v = (N - d) / (d S) sum_s (theta_s - mean theta)^2`` over ``S`` random subsets
+    (seeded, repeatable), and the interval is ``theta_hat +- z sqrt(v)`` clipped to the run.
+    ``(nan, nan, d, f)`` when the estimate is undefined or over half the subsets never settle.
     """
     e = np.asarray(e, dtype=float)
-    n, K1 = e.shape[0], e.shape[1]
+    t = np.asarray(t, dtype=float)
+    n = e.shape[0]
+    d = int(delete) if delete else max(1, int(round(np.sqrt(n))))
+    est = float(settling_time(actual_objective(e), t, window_s, band))
+    if n - d < 5:
+        return float("nan"), float("nan"), d, float("nan")
     rng = np.random.default_rng(seed)
-    d = e - e.mean(axis=0, keepdims=True)
-    first = d.reshape(n, K1 * 3)
-    second = np.einsum("nki,nkj->nkij", d, d).reshape(n, K1 * 9)
-    out = np.empty((n_boot, K1))
-    for start in range(0, n_boot, chunk):
-        b = min(chunk, n_boot - start)
-        idx = rng.integers(0, n, size=(b, n))
-        counts = np.zeros((b, n))
-        np.add.at(counts, (np.arange(b)[:, None], idx), 1.0)
-        m = (counts @ first).reshape(b, K1, 3) / n
-        s2 = (counts @ second).reshape(b, K1, 3, 3)
-        S = (s2 - n * m[..., :, None] * m[..., None, :]) / (n - 1)
-        out[start:start + b] = det3x3(S)
-    return out
+    keep = np.ones((n_subsets, n))
+    for s in range(n_subsets):
+        keep[s, rng.choice(n, size=d, replace=False)] = 0.0
+    reps = settling_time(_objective_from_counts(e, np.array_split(keep, max(1, n_subsets // 250))),
+                         t, window_s, band)
+    unsettled = float(np.mean(~np.isfinite(reps)))
+    if not np.isfinite(est) or unsettled > 0.5:
+        return float("nan"), float("nan"), d, unsettled
+    r = reps[np.isfinite(reps)]
+    var = (n - d) / (d * r.size) * np.sum((r - r.mean()) ** 2)
+    from scipy.stats import norm
+
+    half = float(norm.ppf(0.5 + level / 2) * np.sqrt(var))
+    return max(est - half, 0.0), min(est + half, float(t[-1] - t[0])), d, unsettled
 
 
 def percentile_interval(replicates, level: float = 0.95):
@@ -282,13 +338,15 @@ def log_basic_interval(replicates, estimate, level: float = 0.95):
 
 @dataclass
 class BootstrapResult:
-    """Bootstrap intervals of the average objective (log-basic) and the settling time (percentile)."""
+    """95 % intervals over runs: the average objective (bootstrap, log-basic) and the settling
+    time (delete-d jackknife, see :func:`jackknife_settling_interval`)."""
 
     avg_objective_ci: tuple[float, float]
     settling_time_ci: tuple[float, float]
-    unsettled_fraction: float  # share of resamples whose A_k never settles
+    unsettled_fraction: float  # share of jackknife subsets whose A_k never settles
     n_boot: int
     seed: int
+    jackknife_delete: int = 0
 
 
 def bootstrap(e, t, window_s: float, band: float = DEFAULT_BAND,
@@ -298,18 +356,15 @@ def bootstrap(e, t, window_s: float, band: float = DEFAULT_BAND,
     of ``A_k``; each resample recomputes ``A_k`` from resampled runs.
 
     The average objective gets the log-scale basic interval (:func:`log_basic_interval`);
-    the settling time, a time on a grid with no scale structure, the percentile interval.
-    Caveat (seen on real scenario-1 runs): a resampled ``A_k`` series carries resampling
-    noise on top of the sample's, so it leaves the band later and the settling replicates
-    sit late; :func:`summarize` withholds the settling interval when it excludes the
-    estimate.
+    the settling time the delete-d jackknife interval (:func:`jackknife_settling_interval`:
+    a bootstrap resample's ``A_k`` is noisier than the sample's and settles late).
     """
     reps = bootstrap_objective(e, n_boot=n_boot, seed=seed)
     avg = window_mean(reps, t, window_s)
     est = window_mean(actual_objective(e), t, window_s)
-    st = settling_time(reps, t, window_s, band)
-    return BootstrapResult(log_basic_interval(avg, est, level), percentile_interval(st, level),
-                           float(np.mean(~np.isfinite(st))), int(n_boot), int(seed))
+    lo, hi, d, unsettled = jackknife_settling_interval(e, t, window_s, band, seed=seed, level=level)
+    return BootstrapResult(log_basic_interval(avg, est, level), (lo, hi), unsettled,
+                           int(n_boot), int(seed), d)
 
 
 # --------------------------------------------------------------------------- one cell
@@ -341,7 +396,7 @@ def summarize(t, truth, estimate, covariance, decision_time_s=None, pcrlb_series
     avg_objective, avg_objective_ci, avg_objective_theoretical, settling_time_s,
     settling_time_ci, settling_time_theoretical_s, avg_pcrlb, nees_mean,
     nees_in_band_fraction, nees_band, decision_time_ms_median, decision_time_ms_p95,
-    bootstrap_unsettled_fraction.
+    jackknife_unsettled_fraction, jackknife_delete.
     """
     t = np.asarray(t, dtype=float)
     n, K1 = np.asarray(truth).shape[:2]
@@ -390,20 +445,12 @@ def summarize(t, truth, estimate, covariance, decision_time_s=None, pcrlb_series
                                                "resamples have a singular error covariance")
             ci = [_finite_or_none(v) for v in br.settling_time_ci]
             sc["settling_time_ci"] = ci if None not in ci else None
-            st_est = sc["settling_time_s"]
             if sc["settling_time_ci"] is None:
-                missing["settling_time_ci"] = (f"{100 * br.unsettled_fraction:.0f}% of bootstrap "
-                                               "resamples never settle")
-            elif st_est is not None and not (ci[0] <= st_est <= ci[1]):
-                # A resampled A_k series carries the resampling noise on top of the sample's,
-                # so it leaves the band later: the replicates then say nothing about the
-                # estimate's spread. Do not print an interval that misleads.
-                sc["settling_time_ci"] = None
                 missing["settling_time_ci"] = (
-                    f"bootstrap unreliable: the estimate {st_est:g} s lies outside the "
-                    f"resamples' 95% range [{ci[0]:g}, {ci[1]:g}] s (resampled A_k is noisier "
-                    "and leaves the band later)")
-            sc["bootstrap_unsettled_fraction"] = br.unsettled_fraction
+                    "settling time undefined" if sc["settling_time_s"] is None else
+                    f"{100 * br.unsettled_fraction:.0f}% of jackknife subsets never settle")
+            sc["jackknife_unsettled_fraction"] = br.unsettled_fraction
+            sc["jackknife_delete"] = br.jackknife_delete
         else:
             missing["avg_objective_ci"] = missing["settling_time_ci"] = "bootstrap disabled (--bootstrap 0)"
 

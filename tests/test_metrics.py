@@ -198,3 +198,48 @@ def test_summarize_values_and_missing_reasons():
     assert "4 complete runs" in cm2.missing["avg_objective"]
     for v in cm2.scalars.values():
         assert not (isinstance(v, float) and not np.isfinite(v))
+
+
+def _decaying_errors(rng, n_runs=100, K=300, rho=0.9):
+    """Errors e_k ~ N(0, diag(s(t))) with AR(1) correlation in time and a known decay."""
+    t = np.arange(K + 1, dtype=float)
+    # per-axis variance decays ~2.8 decades, det ~8.5 decades, as in scenario 1
+    s = 1e-3 * (np.exp(-t / 25.0) * 700.0 + 1.0)
+    z = np.empty((n_runs, K + 1, 3))
+    z[:, 0] = rng.standard_normal((n_runs, 3))
+    for k in range(1, K + 1):
+        z[:, k] = rho * z[:, k - 1] + np.sqrt(1 - rho**2) * rng.standard_normal((n_runs, 3))
+    return t, z * np.sqrt(s)[None, :, None]
+
+
+def test_jackknife_settling_interval_matches_the_estimators_spread():
+    """The delete-d jackknife half-width must match the sampling spread of the settling
+    time across independent experiments (its whole point), and cover the mean estimate."""
+    rng = np.random.default_rng(5)
+    estimates, halves, covered = [], [], 0
+    for _ in range(24):
+        t, e = _decaying_errors(rng)
+        est = M.settling_time(M.actual_objective(e), t, 100.0, 0.05)
+        lo, hi, d, unsettled = M.jackknife_settling_interval(e, t, 100.0, 0.05, n_subsets=200, seed=1)
+        assert d == 10 and unsettled <= 0.5
+        assert lo <= est <= hi
+        estimates.append(est)
+        halves.append((hi - lo) / 2)
+    estimates = np.array(estimates)
+    sd_true = estimates.std(ddof=1)
+    sd_jack = np.median(halves) / 1.96
+    assert sd_true > 0
+    assert 0.4 < sd_jack / sd_true < 2.5, (sd_jack, sd_true)
+    centre = estimates.mean()
+    covered = np.mean([abs(x - centre) <= h for x, h in zip(estimates, halves)])
+    assert covered >= 0.8
+
+
+def test_jackknife_interval_is_repeatable_and_needs_enough_runs():
+    rng = np.random.default_rng(2)
+    t, e = _decaying_errors(rng)
+    a = M.jackknife_settling_interval(e, t, 100.0, 0.05, n_subsets=100, seed=3)
+    b = M.jackknife_settling_interval(e, t, 100.0, 0.05, n_subsets=100, seed=3)
+    assert np.all(np.isfinite(a)) and a == b
+    lo, hi, d, _ = M.jackknife_settling_interval(e[:7], t, 100.0, 0.05, n_subsets=50)
+    assert np.isnan(lo) and np.isnan(hi) and d == 3  # subsets of 4 runs: too few
