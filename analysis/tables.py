@@ -1,6 +1,7 @@
 """Tables 2-3 of the paper (scenario 1, LSLA l x m grid) beside the project's values.
 
-Each cell of a table shows ours with its 95 % bootstrap interval and the paper's value.
+Each cell of a table shows ours with its 95 % interval over runs (bootstrap for the average
+objective, delete-d jackknife for the settling time) and the paper's value.
 Table 2 is the average objective in units of 1e-11, Table 3 the settling time in s.
 A value that could not be computed is shown as ``n/a`` with a numbered note saying why;
 NaN or Inf is never written as a number.
@@ -44,10 +45,12 @@ def _seconds_text(v: float) -> str:
 TABLES = {
     "table2": {"title": "Table 2 - average objective (units of 1e-11), scenario 1",
                "metric": "avg_objective", "ci": "avg_objective_ci", "scale": 1e-11,
-               "paper": PAPER_TABLE2, "fmt": _objective_text},
+               "paper": PAPER_TABLE2, "fmt": _objective_text,
+               "interval": "bootstrap, log-basic"},
     "table3": {"title": "Table 3 - settling time of the objective (s), scenario 1",
                "metric": "settling_time_s", "ci": "settling_time_ci", "scale": 1.0,
-               "paper": PAPER_TABLE3, "fmt": _seconds_text},
+               "paper": PAPER_TABLE3, "fmt": _seconds_text,
+               "interval": "delete-d jackknife"},
 }
 
 
@@ -101,7 +104,7 @@ def build_table(cells: dict, which: str) -> dict:
                     e["lo"], e["hi"] = ci[0] / spec["scale"], ci[1] / spec["scale"]
             entries[(l, m)] = e
     return {"which": which, "title": spec["title"], "rows": ls, "cols": ms,
-            "entries": entries, "fmt": spec["fmt"]}
+            "entries": entries, "fmt": spec["fmt"], "interval": spec["interval"]}
 
 
 def _cell_text(e: dict, fmt, notes: list) -> str:
@@ -136,7 +139,8 @@ def to_markdown(table: dict) -> str:
     head = "| l \\ m | " + " | ".join(str(m) for m in table["cols"]) + " |"
     sep = "|---|" + "---|" * len(table["cols"])
     lines = [f"### {table['title']}", "",
-             "Ours with its 95 % bootstrap interval over runs, the paper's value in parentheses.",
+             f"Ours with its 95 % interval over runs ({table.get('interval', 'bootstrap')}), "
+             "the paper's value in parentheses.",
              "", head, sep]
     for l in table["rows"]:
         cells = [_cell_text(table["entries"][(l, m)], fmt, notes) for m in table["cols"]]
