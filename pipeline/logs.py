@@ -43,6 +43,8 @@ from mcap.records import Channel, Chunk, Footer, Metadata, Schema, Statistics
 from mcap.well_known import MessageEncoding, SchemaEncoding
 from mcap.writer import CompressionType, Writer
 
+from pipeline.atomic import atomic_write
+
 try:
     import zstandard
 except ImportError:  # pragma: no cover - mcap's zstd support needs it; reported per chunk
@@ -282,86 +284,59 @@ def write_run(path, arrays: Mapping[str, Any], *, config: Mapping, seed: int, ru
         "plan": a["plan"].reshape(n, -1).tolist(),
     }
 
-    part = path.with_suffix(".mcap.part")
-    path.parent.mkdir(parents=True, exist_ok=True)
-    try:
-        with open(part, "wb") as f:
-            writer = Writer(f, chunk_size=CHUNK_SIZE, compression=CompressionType.ZSTD,
-                            enable_crcs=True, enable_data_crcs=True)
-            writer.start(profile="", library=f"aoa_ipp {FORMAT}")
-            # Metadata first: it sits before every chunk, so a truncated file keeps it.
-            writer.add_metadata(METADATA_NAME, metadata)
+    with atomic_write(path, "wb") as f:
+        writer = Writer(f, chunk_size=CHUNK_SIZE, compression=CompressionType.ZSTD,
+                        enable_crcs=True, enable_data_crcs=True)
+        writer.start(profile="", library=f"aoa_ipp {FORMAT}")
+        # Metadata first: it sits before every chunk, so a truncated file keeps it.
+        writer.add_metadata(METADATA_NAME, metadata)
 
-            def channel(topic, cls):
-                schema_id = register_schema(writer, cls)
-                return writer.register_channel(topic=topic, schema_id=schema_id,
-                                               message_encoding=MessageEncoding.Protobuf)
+        def channel(topic, cls):
+            schema_id = register_schema(writer, cls)
+            return writer.register_channel(topic=topic, schema_id=schema_id,
+                                           message_encoding=MessageEncoding.Protobuf)
 
-            step_ch = channel(STEP_TOPIC, Step)
-            if extras:
-                truth_ch = channel(TRUTH_POSE_TOPIC, PoseInFrame)
-                est_ch = channel(ESTIMATE_POSE_TOPIC, PoseInFrame)
-                beacons_ch = channel(BEACONS_TOPIC, PosesInFrame)
-                tz, tw = (v.tolist() for v in _yaw_quaternion(a["truth"][:, 2]))
-                ez, ew = (v.tolist() for v in _yaw_quaternion(a["estimate"][:, 2]))
-                beacon_xy = a["beacons"].tolist()
-                # A failed run's poses turn NaN after the fault: viewers get no pose then.
-                pose_ok = np.stack([np.isfinite(a["truth"]).all(axis=1),
-                                    np.isfinite(a["estimate"]).all(axis=1)], axis=1).tolist()
-            add = writer.add_message
-            for k in range(n):
-                ns = times[k]
-                step = Step(k=k, **{name: cols[name][k] for name in ARRAY_KEYS})
-                add(channel_id=step_ch, log_time=ns, publish_time=ns, sequence=k,
-                    data=step.SerializeToString())
-                if not extras:
-                    continue
-                stamp = {"seconds": ns // 1_000_000_000, "nanos": ns % 1_000_000_000}
-                if pose_ok[k][0]:
-                    x, y, _ = cols["truth"][k]
-                    msg = PoseInFrame(timestamp=stamp, frame_id=FRAME_ID, pose={
-                        "position": {"x": x, "y": y, "z": 0.0},
-                        "orientation": {"x": 0.0, "y": 0.0, "z": tz[k], "w": tw[k]}})
-                    add(channel_id=truth_ch, log_time=ns, publish_time=ns, sequence=k,
-                        data=msg.SerializeToString())
-                if pose_ok[k][1]:
-                    x, y, _ = cols["estimate"][k]
-                    msg = PoseInFrame(timestamp=stamp, frame_id=FRAME_ID, pose={
-                        "position": {"x": x, "y": y, "z": 0.0},
-                        "orientation": {"x": 0.0, "y": 0.0, "z": ez[k], "w": ew[k]}})
-                    add(channel_id=est_ch, log_time=ns, publish_time=ns, sequence=k,
-                        data=msg.SerializeToString())
-                msg = PosesInFrame(timestamp=stamp, frame_id=FRAME_ID, poses=[
-                    {"position": {"x": bx, "y": by, "z": 0.0}, "orientation": {"w": 1.0}}
-                    for bx, by in beacon_xy[k]])
-                add(channel_id=beacons_ch, log_time=ns, publish_time=ns, sequence=k,
+        step_ch = channel(STEP_TOPIC, Step)
+        if extras:
+            truth_ch = channel(TRUTH_POSE_TOPIC, PoseInFrame)
+            est_ch = channel(ESTIMATE_POSE_TOPIC, PoseInFrame)
+            beacons_ch = channel(BEACONS_TOPIC, PosesInFrame)
+            tz, tw = (v.tolist() for v in _yaw_quaternion(a["truth"][:, 2]))
+            ez, ew = (v.tolist() for v in _yaw_quaternion(a["estimate"][:, 2]))
+            beacon_xy = a["beacons"].tolist()
+            # A failed run's poses turn NaN after the fault: viewers get no pose then.
+            pose_ok = np.stack([np.isfinite(a["truth"]).all(axis=1),
+                                np.isfinite(a["estimate"]).all(axis=1)], axis=1).tolist()
+        add = writer.add_message
+        for k in range(n):
+            ns = times[k]
+            step = Step(k=k, **{name: cols[name][k] for name in ARRAY_KEYS})
+            add(channel_id=step_ch, log_time=ns, publish_time=ns, sequence=k,
+                data=step.SerializeToString())
+            if not extras:
+                continue
+            stamp = {"seconds": ns // 1_000_000_000, "nanos": ns % 1_000_000_000}
+            if pose_ok[k][0]:
+                x, y, _ = cols["truth"][k]
+                msg = PoseInFrame(timestamp=stamp, frame_id=FRAME_ID, pose={
+                    "position": {"x": x, "y": y, "z": 0.0},
+                    "orientation": {"x": 0.0, "y": 0.0, "z": tz[k], "w": tw[k]}})
+                add(channel_id=truth_ch, log_time=ns, publish_time=ns, sequence=k,
                     data=msg.SerializeToString())
-            writer.finish()
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(part, path)
-    except BaseException:
-        try:
-            part.unlink()
-        except OSError:
-            pass
-        raise
-    _fsync_dir(path.parent)
+            if pose_ok[k][1]:
+                x, y, _ = cols["estimate"][k]
+                msg = PoseInFrame(timestamp=stamp, frame_id=FRAME_ID, pose={
+                    "position": {"x": x, "y": y, "z": 0.0},
+                    "orientation": {"x": 0.0, "y": 0.0, "z": ez[k], "w": ew[k]}})
+                add(channel_id=est_ch, log_time=ns, publish_time=ns, sequence=k,
+                    data=msg.SerializeToString())
+            msg = PosesInFrame(timestamp=stamp, frame_id=FRAME_ID, poses=[
+                {"position": {"x": bx, "y": by, "z": 0.0}, "orientation": {"w": 1.0}}
+                for bx, by in beacon_xy[k]])
+            add(channel_id=beacons_ch, log_time=ns, publish_time=ns, sequence=k,
+                data=msg.SerializeToString())
+        writer.finish()
     return path
-
-
-def _fsync_dir(directory: Path) -> None:
-    """Make the rename durable (POSIX); a no-op where directories cannot be opened."""
-    try:
-        fd = os.open(directory, os.O_RDONLY)
-    except OSError:
-        return
-    try:
-        os.fsync(fd)
-    except OSError:
-        pass
-    finally:
-        os.close(fd)
 
 
 def write_trajectory(directory, traj, *, config: Mapping, seed: int, model, ukf,

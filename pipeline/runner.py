@@ -55,6 +55,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from pipeline.atomic import atomic_write
+
 CELL_FORMAT = "aoa_ipp.cell/1"
 CELL_FILE = "cell.json"
 FAULT_ENV = "AOA_IPP_INJECT_FAULT"
@@ -102,37 +104,11 @@ def _one_line(exc: BaseException) -> str:
     return text
 
 
-def _fsync_dir(path: Path) -> None:
-    try:
-        fd = os.open(path, os.O_RDONLY)
-    except OSError:  # e.g. Windows cannot open a directory
-        return
-    try:
-        os.fsync(fd)
-    except OSError:
-        pass
-    finally:
-        os.close(fd)
-
-
 def write_json_atomic(path: Path, obj: Any) -> None:
-    """Write JSON to ``path.part``, flush + fsync, then rename over ``path``."""
-    path = Path(path)
-    part = path.with_name(path.name + ".part")
+    """Write JSON atomically (:func:`pipeline.atomic.atomic_write`); NaN is refused."""
     text = json.dumps(obj, indent=1, allow_nan=False) + "\n"  # fails before touching a file
-    try:
-        with open(part, "w", encoding="utf-8") as fh:
-            fh.write(text)
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(part, path)
-    except BaseException:
-        try:
-            part.unlink()
-        except OSError:
-            pass
-        raise
-    _fsync_dir(path.parent)
+    with atomic_write(path, "w", encoding="utf-8") as fh:
+        fh.write(text)
 
 
 def versions() -> dict[str, str | None]:
