@@ -20,7 +20,9 @@ config's runs; 3 some runs failed (listed in each cell's ``cell.json``); 130 int
 from __future__ import annotations
 
 import os
+import signal
 import sys
+import threading
 
 from omegaconf import DictConfig
 
@@ -106,21 +108,41 @@ def main(argv: list[str] | None = None) -> int:
     saved_argv = sys.argv
     sys.argv = [saved_argv[0] if saved_argv else "aoa-run"] + argv  # hydra.main parses sys.argv
     session = _SESSION
+    interrupted = []
+
+    def on_sigint(signum, frame):
+        # Remember the Ctrl-C even if the KeyboardInterrupt lands where a library swallows
+        # it (the workers exit on the same signal, and their broken pool can be seen first).
+        interrupted.append(signum)
+        raise KeyboardInterrupt
+
+    previous_handler = _install_sigint(on_sigint)
     try:
         hydra_main()
     except SystemExit as exc:
         code = exc.code if isinstance(exc.code, int) else (0 if exc.code is None else EXIT_ERROR)
-        if code != 0:
+        if code != 0 and not interrupted:
             return code
     except KeyboardInterrupt:
-        session.close(wait=False)
-        _error("interrupted; run the same command again to resume")
-        return EXIT_INTERRUPTED
+        interrupted.append(signal.SIGINT)
     finally:
+        _install_sigint(previous_handler)
         sys.argv = saved_argv
         _SESSION = None
+        if interrupted:
+            session.close(wait=False)
         session.close()
+    if interrupted:
+        _error("interrupted; run the same command again to resume")
+        return EXIT_INTERRUPTED
     return EXIT_FAILED_RUNS if session.failed else EXIT_OK
+
+
+def _install_sigint(handler):
+    """Install a SIGINT handler (main thread only); returns the previous one."""
+    if handler is None or threading.current_thread() is not threading.main_thread():
+        return None
+    return signal.signal(signal.SIGINT, handler)
 
 
 if __name__ == "__main__":

@@ -199,10 +199,13 @@ EXPERIMENTS = {
                            {"scenario.name": "s1", "planner.name": "lsla", "planner.m": 3}),
     "ablation_baselines": (("planner.name",), [("straight",), ("loiter",)], {"scenario.name": "s1"}),
     "ci_s1": (("planner.l",), [(1,), (2,), (3,)],
-              {"scenario.name": "s1", "planner.name": "lsla", "planner.m": 3, "runs": 20}),
+              {"scenario.name": "s1", "planner.name": "lsla", "planner.m": 3, "runs": 100}),
     "ci_s4": (("planner.name",), [("rig",)],
               {"scenario.name": "s4", "scenario.duration": 400.0, "scenario.window_s": 100.0,
-               "planner.n_samples": 9, "planner.r_near": 10.0, "runs": 20}),
+               "planner.n_samples": 9, "planner.r_near": 10.0, "runs": 50}),
+    "ci_s4_lsla": (("planner.name",), [("lsla",)],
+                   {"scenario.name": "s4", "scenario.duration": 400.0, "scenario.window_s": 100.0,
+                    "planner.l": 3, "planner.m": 3, "runs": 50}),
 }
 
 
@@ -220,7 +223,7 @@ def test_experiment_expands_to_its_cells(name):
     for c in cells:
         assert c["experiment"] == name and c["out"] == f"results/{name}"
         scenario = SCENARIOS[c["scenario"]["name"]]
-        if name != "ci_s4":
+        if name not in ("ci_s4", "ci_s4_lsla"):
             assert_subset(scenario, c["scenario"])
         # LSLA l=3, m=3, branch=all and RIG r_near=10, 81 waypoints unless swept (SPEC)
         p = c["planner"]
@@ -238,8 +241,9 @@ def test_experiment_file_header(name):
     assert any(line.strip("# ").strip() == f"aoa-run -m experiment={name}" for line in header)
 
 
-def test_ci_scenario_4_is_shortened_consistently():
-    (c,) = cells_of("ci_s4")
+@pytest.mark.parametrize("name", ["ci_s4", "ci_s4_lsla"])
+def test_ci_scenario_4_is_shortened_consistently(name):
+    (c,) = cells_of(name)
     s = dict(S4, duration=400.0, window_s=100.0)
     assert_subset(s, c["scenario"])
 
