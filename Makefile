@@ -10,7 +10,7 @@ CI_EXPERIMENTS := ci_s1 ci_s4 ci_s4_lsla
 export RERUN_ANALYTICS := 0
 
 .DEFAULT_GOAL := help
-.PHONY: help venv test test-all sweep analyze check baselines bench soak clean
+.PHONY: help venv test test-all sweep analyze ci-sweep check baselines bench soak clean
 
 help:  ## list the targets
 	@grep -E '^[a-z-]+:.*## ' $(MAKEFILE_LIST) | awk 'BEGIN{FS=":.*## "}{printf "  make %-10s %s\n", $$1, $$2}'
@@ -47,6 +47,9 @@ check: ci-sweep  ## compare the CI sweep's metrics with baselines/ (non-zero exi
 
 baselines: ci-sweep  ## rewrite baselines/ from a fresh CI sweep (only after an intended change of results)
 	$(BIN)/python -m analysis.baselines write $(CI_OUT) baselines
+
+soak: $(STAMP)  ## the long randomized reliability suite (random kill times, many drawn configs)
+	$(BIN)/python -m pytest -q -m soak tests/reliability
 
 bench: $(STAMP)  ## benchmarks: decision latency, filterpy comparison, RIG, full sweep -> bench/results/bench.json
 	$(BIN)/python bench/bench.py --sweep-runs $(RUNS)

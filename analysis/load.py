@@ -211,13 +211,17 @@ def load_cell(path) -> Cell:
         exp = int(log.expected_steps) if getattr(log, "expected_steps", None) else expected
         lost = None if exp is None else max(exp - n_steps, 0)
         foreign = None
-        if cell_hash and hash_of is not None and log.config:
+        # A damaged file's metadata is not covered by an intact CRC: its config may differ
+        # from the cell's because of the damage itself, so it is reported as damaged below.
+        if log.damage:
+            pass
+        elif cell_hash and hash_of is not None and log.config:
             try:
                 if hash_of(log.config) != cell_hash:
                     foreign = "its config hash differs from cell.json's"
             except Exception:  # noqa: BLE001 - fall back to comparing the science sections
                 hash_of = None
-        if foreign is None and cell_science is not None and log.config \
+        if foreign is None and not log.damage and cell_science is not None and log.config \
                 and _science(log.config) != cell_science:
             diff = [k for k in SCIENCE_KEYS if log.config.get(k) != cell_science.get(k)]
             foreign = "its config differs from the cell's in " + ", ".join(diff)

@@ -174,13 +174,15 @@ def settling_time(series, t, window_s: float, band: float = DEFAULT_BAND):
     """
     t = np.asarray(t, dtype=float)
     x = np.asarray(series, dtype=float)
+    mask = final_window(t, window_s)
+    # A series with a zero (a singular bootstrap resample) has log10 = -inf: the arithmetic
+    # below yields NaN there, which ``ok`` discards; no RuntimeWarning for the user.
     with np.errstate(divide="ignore", invalid="ignore"):
         L = np.log10(x)
-    ok = np.isfinite(L).all(axis=-1)
-    mask = final_window(t, window_s)
-    Lf = L[..., mask].mean(axis=-1)
-    tol = band * np.abs(L[..., 0] - Lf)
-    inside = np.abs(L - Lf[..., None]) <= tol[..., None]
+        ok = np.isfinite(L).all(axis=-1)
+        Lf = L[..., mask].mean(axis=-1)
+        tol = band * np.abs(L[..., 0] - Lf)
+        inside = np.abs(L - Lf[..., None]) <= tol[..., None]
     # index of the last step outside the band, -1 if none; settled from the next step on
     K1 = x.shape[-1]
     rev_outside = ~inside[..., ::-1]

@@ -474,14 +474,24 @@ def main(argv: list[str] | None = None) -> int:
     if args.save is not None:
         print(f"aoa-view: wrote {target} ({len(runs)} run(s))", file=err)
         return 0
-    # rr.spawn() cannot choose the viewer's bind address (its default is 0.0.0.0), so the
-    # viewer is started on the saved file with an explicit loopback bind.
     try:
         env = dict(os.environ, RERUN_ANALYTICS="0")
-        return subprocess.call([sys.executable, "-m", "rerun_cli", "--bind", "127.0.0.1",
-                                str(target)], env=env)
+        return subprocess.call(viewer_command(target), env=env)
     finally:
         tmpdir.cleanup()
+
+
+#: The only address the viewer started by ``aoa-view`` listens on.
+VIEWER_BIND = "127.0.0.1"
+
+
+def viewer_command(rrd_path) -> list[str]:
+    """The command ``aoa-view`` runs to open ``rrd_path`` in a Rerun Viewer.
+
+    rr.spawn() cannot choose the viewer's bind address (its default is 0.0.0.0), so the
+    viewer CLI is started on the saved file with an explicit loopback bind.
+    """
+    return [sys.executable, "-m", "rerun_cli", "--bind", VIEWER_BIND, str(rrd_path)]
 
 
 if __name__ == "__main__":

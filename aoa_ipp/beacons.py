@@ -56,10 +56,16 @@ class RandomWaypointBeacons:
         if not (np.isfinite(self.speed) and self.speed >= 0):
             raise ValueError(f"RandomWaypointBeacons.speed must be >= 0, got {self.speed}")
 
+    def _check_step(self, T: float):
+        if self.speed * T > self.area:
+            raise ValueError(f"RandomWaypointBeacons: a step of speed * T = {self.speed * T} km "
+                             f"exceeds the square's side {self.area} km")
+
     def _uniform(self, rng, size):
         return rng.uniform(-self.area / 2, self.area / 2, size=size)
 
     def track(self, n_steps: int, T: float, rng: np.random.Generator):
+        self._check_step(T)
         B = int(self.count)
         pos = np.empty((n_steps + 1, B, 2))
         vel = np.zeros((n_steps + 1, B, 2))

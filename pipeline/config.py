@@ -72,6 +72,10 @@ class Progress(Enum):
 # s, rad.
 
 
+
+#: Most time steps a run may have (duration / T): every step is simulated and logged.
+MAX_STEPS = 1_000_000
+
 @dataclass
 class BeaconsConfig:
     """Beacons: ``random_waypoint`` (count, area = side of the square centred on the origin,
@@ -163,7 +167,7 @@ class RunnerConfig:
     kind: RunnerKind = RunnerKind.local
     #: worker processes; null = the number of cores
     workers: Optional[int] = None
-    #: Dask scheduler address (kind=dask); null = a local cluster
+    #: Dask scheduler address (kind=dask, required there); the runner never starts a cluster
     address: Optional[str] = None
     batch_size: int = 10
     progress: Progress = Progress.auto
@@ -316,6 +320,37 @@ def _find_target(node: Any, path: str) -> Optional[str]:
     return None
 
 
+#: The only code-naming keys allowed in the ``hydra`` node: Hydra itself only instantiates
+#: registered launcher and sweeper plugins from them (hydra.core.plugins.Plugins).
+_HYDRA_PLUGIN_TARGETS = ("hydra.launcher._target_", "hydra.sweeper._target_")
+
+
+def _hydra_code_key(hydra_node: Any) -> Optional[str]:
+    """Full key of the first entry of the composed ``hydra`` node that would make Hydra run
+    code named by a config: a ``_target_`` (``hydra.callbacks.*`` are instantiated
+    unchecked, and nested targets under the launcher/sweeper recursively) other than the
+    plugin targets, or a ``()`` factory key (``logging.config.dictConfig`` in
+    ``hydra.job_logging``/``hydra_logging``)."""
+    stack = [("hydra", hydra_node)]
+    while stack:
+        path, node = stack.pop()
+        if isinstance(node, (DictConfig, Mapping)):
+            for k in list(node.keys()):
+                sub = f"{path}.{k}"
+                if str(k) in ("_target_", "()") and sub not in _HYDRA_PLUGIN_TARGETS:
+                    return sub
+                try:
+                    child = node._get_node(k) if isinstance(node, DictConfig) else node[k]
+                except Exception:  # noqa: BLE001 - a node we cannot reach names no code
+                    continue
+                stack.append((sub, child))
+        elif isinstance(node, (ListConfig, list)):
+            for i in range(len(node)):
+                stack.append((f"{path}[{i}]", node._get_node(i) if isinstance(node, ListConfig)
+                              else node[i]))
+    return None
+
+
 def _planner_schema(name: Any) -> type:
     if not isinstance(name, str) or name not in PLANNER_SCHEMAS:
         raise ConfigError("planner.name", f"unknown planner {name!r} (choose from "
@@ -450,6 +485,9 @@ def validate(config: dict) -> None:
     if steps < 1 or abs(steps - round(steps)) > 1e-9 * max(1.0, steps):
         raise ConfigError("scenario.duration", f"must be a positive multiple of scenario.T = "
                           f"{s['T']!r} (got {s['duration']!r})")
+    if steps > MAX_STEPS:
+        raise ConfigError("scenario.duration", f"duration / T = {steps:.3g} steps per run; at most "
+                          f"{MAX_STEPS:.0e} (every step of every run is logged)")
     _length("scenario.x0", s["x0"], 3)
     for i, v in enumerate(s["x0"]):
         _finite(f"scenario.x0[{i}]", v)
@@ -469,6 +507,10 @@ def validate(config: dict) -> None:
     if b["kind"] == "random_waypoint":
         _positive("scenario.beacons.area", b["area"])
         _positive("scenario.beacons.speed", b["speed"])
+        if b["area"] < b["speed"] * s["T"]:
+            raise ConfigError("scenario.beacons.area", "must be >= beacons.speed * T = "
+                              f"{b['speed'] * s['T']!r} km: a beacon would cross its square more "
+                              f"than once per step (got {b['area']!r})")
         if b["positions"] is not None:
             raise ConfigError("scenario.beacons.positions", "must be null for random_waypoint "
                               "beacons (their start is drawn per run)")
@@ -578,8 +620,9 @@ def _args_parser() -> argparse.ArgumentParser:
 
 
 def _override_key(line: str) -> str:
-    key = line.split("=", 1)[0].lstrip("+~")
-    return key.split("@", 1)[0] or line
+    key = line.split("=", 1)[0].strip().lstrip("+~").strip()
+    # a line without a key (empty, "+~", " ") is named by itself: never an empty key
+    return key.split("@", 1)[0] or line.strip() or "overrides"
 
 
 def _translate_hydra(exc: BaseException, overrides: list[str]) -> ConfigError:
@@ -611,8 +654,16 @@ def _translate_hydra(exc: BaseException, overrides: list[str]) -> ConfigError:
             err = _from_omegaconf(cause)
             if err.key == "config":  # no key on the OmegaConf error: name the override
                 err = ConfigError(_key_in_message(str(exc), overrides), err.rule)
+            if err.key.endswith("_target_"):
+                key = err.key
+                if "." not in key:  # e.g. inside a list entry: OmegaConf has no full key
+                    key = next((_override_key(o) for o in overrides if "_target_" in o), key)
+                err = ConfigError(key, "_target_ is not allowed (configs are never "
+                                  "instantiated)")
             return err
-        cause = cause.__cause__
+        # Hydra re-raises a config file's composition error inside its except block
+        # (ConfigCompositionException without `from`): the OmegaConf error is the context.
+        cause = cause.__cause__ or cause.__context__
     msg = str(exc).strip()
     first = msg.splitlines()[0] if msg else type(exc).__name__
     m = re.search(r"Could not find '([^']+)'", msg)
@@ -776,6 +827,11 @@ def precheck(argv: list[str]) -> list[dict]:
             except Exception as exc:  # noqa: BLE001
                 err = _translate_hydra(exc, cell)
                 raise ConfigError(err.key, err.rule, cell) from None
+            code_key = _hydra_code_key(cfg._get_node("hydra")) if "hydra" in cfg else None
+            if code_key:
+                what = "a () factory" if code_key.endswith("()") else "_target_"
+                raise ConfigError(code_key, f"{what} is not allowed (configs are never "
+                                  "instantiated; Hydra would import and call it)", cell)
             HydraConfig.instance().set_config(cfg)
             try:
                 results.append(resolve(cfg))

@@ -71,6 +71,8 @@ CASES = [
     (["scenario.P0=[2.25,2.25,-1]"], "scenario.P0[2]", "positive definite"),
     (["scenario.duration=500.5"], "scenario.duration", "multiple of scenario.T"),
     (["scenario.T=0.3"], "scenario.duration", "multiple of scenario.T"),
+    (["scenario.T=1e-4"], "scenario.duration", "at most 1e+06"),
+    (["scenario.beacons.area=1e-9"], "scenario.beacons.area", "more than once per step"),
     (["scenario.window_s=0"], "scenario.window_s", "must be > 0"),
     (["scenario.window_s=501"], "scenario.window_s", "<= scenario.duration"),
     (["scenario=s4", "scenario.beacons.positions=[[0,0],[nan,1],[2,2]]"],

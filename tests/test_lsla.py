@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from aoa_ipp import ukf as U
-from aoa_ipp.model import ModelParams
+from aoa_ipp.model import ModelParams, kinematics
 from aoa_ipp.objectives import det3, score
 from aoa_ipp.planners import make_planner
 from aoa_ipp.planners.base import Belief
@@ -61,7 +61,7 @@ def oracle_decide(mean, cov, beacons, velocity, heard, model, ukf, l, m, objecti
             ok = feasible and clear >= model.d_min and np.isfinite(obj) and bool(U.cholesky3(Ps)[1])
             c = obj if branch == "leaf" else cost + obj
             p = path + (k,)
-            nodes[p] = (mp[:2].copy(), clear)
+            nodes[p] = (mp.copy(), clear)
             if depth == 1:
                 first_level.append((obj, clear))
             if depth == l:
@@ -86,8 +86,14 @@ def oracle_decide(mean, cov, beacons, velocity, heard, model, ukf, l, m, objecti
     c = first_level[path[0]][0]
     if not np.isfinite(c):
         c = float(score(cov, objective))
-    pos = np.array([nodes[path[: j + 1]][0] for j in range(l)])
-    return omegas[path[0]], c, omegas[list(path)], pos
+    # waypoints: the node means, or where a node below a broken covariance has none (NaN),
+    # the noise-free Eq. 1 path of the branch's turn rates from the last finite one
+    x, pos = np.asarray(mean, float), []
+    for j in range(l):
+        node = nodes[path[: j + 1]][0]
+        x = node if np.all(np.isfinite(node)) else kinematics(x, omegas[path[j]], model)
+        pos.append(x[:2])
+    return omegas[path[0]], c, omegas[list(path)], np.array(pos)
 
 
 def oracle_batch(belief, model, ukf, **kw):

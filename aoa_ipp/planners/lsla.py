@@ -33,7 +33,7 @@ import numbers
 import numpy as np
 
 from .. import ukf as ukf_mod
-from ..model import ModelParams, distances
+from ..model import ModelParams, distances, kinematics
 from ..objectives import OBJECTIVES, det3, score, trace3
 from ..ukf import UKFParams
 from .base import Belief, Decision, Planner
@@ -232,5 +232,16 @@ class LSLA(Planner):
 
         branch = np.stack([omegas[idx % m] for idx in index], axis=1)  # (N, l)
         plan = np.stack([level_means[j][rows, index[j], :2] for j in range(l)], axis=1)  # (N, l, 2)
+        if not np.all(feasible) and not np.isfinite(plan).all():
+            # A steered-away branch can pass below a node whose updated covariance broke (its
+            # children's sigma points, hence their means, are NaN). Its waypoints are then the
+            # noise-free Eq. 1 path of the branch's turn rates from the last finite node, so
+            # the plan stays finite; a feasible branch is finite by construction.
+            x = mean0
+            for j in range(l):
+                node = level_means[j][rows, index[j]]
+                x = np.where(np.isfinite(node).all(-1, keepdims=True), node,
+                             kinematics(x, branch[:, j], model))
+                plan[:, j] = np.where(feasible[:, None], plan[:, j], x[:, :2])
         decision = Decision(omega=branch[:, 0].copy(), cost=chosen_cost, branch=branch, plan=plan)
         return decision, state
