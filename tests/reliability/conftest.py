@@ -98,8 +98,8 @@ def pytest_terminal_summary(terminalreporter):
         c, t = _CASES[cls], _TESTS[cls]
         total += t["seconds"]
         line = (f"reliability: {cls}: {c['tried']} cases tried, {c['survived']} survived; "
-                f"{t['passed']} tests passed, {t['failed']} failed, {t['xfailed']} xfailed "
-                f"(known defect), {t['skipped']} skipped "
+                f"{t['passed']} tests passed, {t['failed']} failed, {t['xfailed']} xfailed, "
+                f"{t['skipped']} skipped "
                 f"({t['seconds']:.1f} s)")
         tr.write_line(line)
         for name in c["failed"][:5]:
