@@ -1,6 +1,7 @@
 """The planner interface: decide the next turn rate for a batch of runs at once."""
 from __future__ import annotations
 
+import numbers
 import time
 from abc import ABC, abstractmethod
 from dataclasses import dataclass
@@ -10,6 +11,15 @@ import numpy as np
 
 from ..model import ModelParams
 from ..ukf import UKFParams
+
+
+def check_int(owner: str, name: str, value, minimum: int) -> int:
+    """A planner parameter that must be an integer >= ``minimum`` (bools refused)."""
+    if isinstance(value, (bool, np.bool_)) or not isinstance(value, numbers.Integral):
+        raise ValueError(f"{owner}.{name} must be an integer >= {minimum}, got {value!r}")
+    if value < minimum:
+        raise ValueError(f"{owner}.{name} must be >= {minimum}, got {value!r}")
+    return int(value)
 
 
 @dataclass

@@ -28,7 +28,6 @@ does not depend on the other runs of the batch (bit for bit).
 """
 from __future__ import annotations
 
-import numbers
 
 import numpy as np
 
@@ -36,19 +35,11 @@ from .. import ukf as ukf_mod
 from ..model import ModelParams, distances, kinematics
 from ..objectives import OBJECTIVES, det3, score, trace3
 from ..ukf import UKFParams
-from .base import Belief, Decision, Planner
+from .base import Belief, Decision, Planner, check_int
 from .lsla_kernel import HAVE_NUMBA, expand_level
 
 BRANCH_MODES = ("all", "leaf")
 BACKENDS = ("auto", "numba", "numpy")
-
-
-def _check_int(name: str, value, minimum: int) -> int:
-    if isinstance(value, (bool, np.bool_)) or not isinstance(value, numbers.Integral):
-        raise ValueError(f"LSLA.{name} must be an integer >= {minimum}, got {value!r}")
-    if value < minimum:
-        raise ValueError(f"LSLA.{name} must be >= {minimum}, got {value!r}")
-    return int(value)
 
 
 class LSLA(Planner):
@@ -72,8 +63,8 @@ class LSLA(Planner):
 
     def __init__(self, l: int = 3, m: int = 3, objective: str = "posterior", branch: str = "all",
                  predict_beacons: bool = False, backend: str = "auto"):
-        self.l = _check_int("l", l, 1)
-        self.m = _check_int("m", m, 2)
+        self.l = check_int("LSLA", "l", l, 1)
+        self.m = check_int("LSLA", "m", m, 2)
         if objective not in OBJECTIVES:
             raise ValueError(f"LSLA.objective must be one of {OBJECTIVES}, got {objective!r}")
         if branch not in BRANCH_MODES:

@@ -55,15 +55,7 @@ from ..model import ModelParams
 from ..objectives import OBJECTIVES, score
 from ..ukf import UKFParams
 from .lsla_kernel import HAVE_NUMBA, expand_level
-from .base import Belief, Decision, Planner
-
-
-def _check_int(name: str, value, minimum: int) -> int:
-    if isinstance(value, (bool, np.bool_)) or not isinstance(value, numbers.Integral):
-        raise ValueError(f"RIGTree.{name} must be an integer >= {minimum}, got {value!r}")
-    if value < minimum:
-        raise ValueError(f"RIGTree.{name} must be >= {minimum}, got {value!r}")
-    return int(value)
+from .base import Belief, Decision, Planner, check_int
 
 
 def _check_float(name: str, value, minimum: float, strict: bool) -> float:
@@ -300,12 +292,12 @@ class RIGTree(Planner):
     def __init__(self, n_samples: int = 81, r_near: float = 10.0, step: float = 1.0,
                  budget: float = 3.0, prune_radius: float = 1.0, replan_every: int = 30,
                  objective: str = "posterior", bounds=(-10.0, 10.0, -10.0, 10.0)):
-        self.n_samples = _check_int("n_samples", n_samples, 1)
+        self.n_samples = check_int("RIGTree", "n_samples", n_samples, 1)
         self.r_near = _check_float("r_near", r_near, 0.0, strict=True)
         self.step = _check_float("step", step, 0.0, strict=True)
         self.budget = _check_float("budget", budget, 0.0, strict=True)
         self.prune_radius = _check_float("prune_radius", prune_radius, 0.0, strict=False)
-        self.replan_every = _check_int("replan_every", replan_every, 1)
+        self.replan_every = check_int("RIGTree", "replan_every", replan_every, 1)
         if objective not in OBJECTIVES:
             raise ValueError(f"RIGTree.objective must be one of {OBJECTIVES}, got {objective!r}")
         self.objective = objective
