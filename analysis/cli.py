@@ -112,6 +112,9 @@ def analyze_cell(cell_dir, window_s: float | None = None, band: float = M.DEFAUL
     out["runs_failed"] = len(failed_list)
     out["damaged_files"] = [p.to_dict() for p in cell.problems if p.kind != "failed"]
     out["failed_runs"] = failed_list
+    out["divergent_runs"] = [int(cell.run_index[i]) for i in cm.scalars.get("divergent_runs", [])]
+    out["avg_objective_without_divergent"] = cm.scalars.get("avg_objective_without_divergent")
+    out["nees_mean_without_divergent"] = cm.scalars.get("nees_mean_without_divergent")
     out["missing"] = cm.missing
     out["nees_band"] = cm.scalars.get("nees_band")
     out["bootstrap"] = {"resamples": int(n_boot), "seed": int(seed),
@@ -170,7 +173,8 @@ SUMMARY_COLUMNS = ("cell", "label", "scenario", "planner", "l", "m", "branch", "
                    "avg_objective_ci_high", "avg_objective_theoretical", "settling_time_s",
                    "settling_time_ci_low", "settling_time_ci_high", "settling_time_theoretical_s",
                    "avg_pcrlb", "nees_mean", "nees_in_band_fraction", "decision_time_ms_median",
-                   "decision_time_ms_p95", "error")
+                   "decision_time_ms_p95", "divergent_runs", "avg_objective_without_divergent",
+                   "nees_mean_without_divergent", "error")
 
 
 def _summary_row(rel: str, m: dict | None, error: str | None) -> list:
@@ -183,8 +187,8 @@ def _summary_row(rel: str, m: dict | None, error: str | None) -> list:
             base = k.rsplit("_", 2)[0] + "_ci"
             ci = m.get(base)
             row[k] = None if not ci else ci[0 if k.endswith("low") else 1]
-        elif k == "damaged_files":
-            row[k] = len(m["damaged_files"]) if "damaged_files" in m else None
+        elif k in ("damaged_files", "divergent_runs"):
+            row[k] = len(m[k]) if k in m else None
         else:
             row[k] = m.get(k)
     return [_fmt_csv(row[k]) for k in SUMMARY_COLUMNS]
@@ -194,8 +198,16 @@ def _brief(m: dict) -> str:
     def g(key, fmt):
         v = m.get(key)
         return "n/a" if v is None else fmt.format(v)
-    return (f"{m['runs_used']}/{m['runs']} runs, avg objective {g('avg_objective', '{:.3g}')}, "
+    text = (f"{m['runs_used']}/{m['runs']} runs, avg objective {g('avg_objective', '{:.3g}')}, "
             f"settling {g('settling_time_s', '{:.0f}')} s, NEES {g('nees_mean', '{:.2f}')}")
+    div = m.get("divergent_runs") or []
+    if div:
+        shown = ", ".join(str(r) for r in div[:5]) + (", ..." if len(div) > 5 else "")
+        text += (f"; {len(div)} divergent run(s) (final-window NEES > {M.DIVERGENCE_NEES:g}: "
+                 f"{shown}), without them avg objective "
+                 f"{g('avg_objective_without_divergent', '{:.3g}')}, NEES "
+                 f"{g('nees_mean_without_divergent', '{:.2f}')}")
+    return text
 
 
 def _print_cell(m: dict, rel: str) -> None:

@@ -398,7 +398,8 @@ def summarize(t, truth, estimate, covariance, decision_time_s=None, pcrlb_series
     avg_objective, avg_objective_ci, avg_objective_theoretical, settling_time_s,
     settling_time_ci, settling_time_theoretical_s, avg_pcrlb, nees_mean,
     nees_in_band_fraction, nees_band, decision_time_ms_median, decision_time_ms_p95,
-    jackknife_unsettled_fraction, jackknife_delete.
+    jackknife_unsettled_fraction, jackknife_delete, divergent_runs (indices into the stacked
+    runs), avg_objective_without_divergent, nees_mean_without_divergent.
     """
     t = np.asarray(t, dtype=float)
     n, K1 = np.asarray(truth).shape[:2]
@@ -506,5 +507,39 @@ def summarize(t, truth, estimate, covariance, decision_time_s=None, pcrlb_series
         if sc["decision_time_ms_median"] is None:
             missing["decision_time_ms_median"] = missing["decision_time_ms_p95"] = "no finite decision times"
 
+    # divergent runs: reported, never silently dropped or silently averaged in
+    div = divergent_runs(q, t, window_s) if window_ok else np.zeros(n, dtype=bool)
+    sc["divergent_runs"] = [int(i) for i in np.flatnonzero(div)]
+    sc["avg_objective_without_divergent"] = sc["nees_mean_without_divergent"] = None
+    keep = ~div
+    if div.any() and keep.sum() >= MIN_RUNS_FOR_A and np.isfinite(e[keep]).all():
+        sc["avg_objective_without_divergent"] = _finite_or_none(
+            window_mean(actual_objective(e[keep]), t, window_s))
+        sc["nees_mean_without_divergent"] = _finite_or_none(np.nanmean(q[keep].mean(axis=0)))
+    elif not div.any():
+        missing["avg_objective_without_divergent"] = missing["nees_mean_without_divergent"] = (
+            "no divergent run")
+
     series = {"t": t, "A": A, "Jbar": Jbar, "pcrlb": pc, "nees": nees_series}
     return CellMetrics(sc, series, missing)
+
+
+#: A run whose NEES averaged over the final window exceeds this is reported as divergent:
+#: its errors are ~6 standard deviations (sqrt(100/3)) of the filter's own covariance, while a
+#: consistent filter's window mean is 3 with a spread of a few tenths.
+DIVERGENCE_NEES = 100.0
+
+
+def divergent_runs(q, t, window_s: float, threshold: float = DIVERGENCE_NEES):
+    """Runs whose mean NEES over the final window exceeds ``threshold``: (N, K+1) -> (N,) bool.
+
+    One such run dominates A_k (a det of a sample covariance) and the mean NEES of a whole
+    cell — e.g. a UKF whose first update, with the prior spanning a beacon 1.4 km away, sent
+    the estimate 30 km off — so the analysis names them and reports the average objective
+    without them beside the one with every run.
+    """
+    q = np.asarray(q, dtype=float)
+    with np.errstate(invalid="ignore"):
+        w = q[:, final_window(t, window_s)].mean(axis=1)
+    return ~(w <= threshold)  # NaN (singular covariance) counts as divergent
+

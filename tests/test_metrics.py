@@ -243,3 +243,27 @@ def test_jackknife_interval_is_repeatable_and_needs_enough_runs():
     assert np.all(np.isfinite(a)) and a == b
     lo, hi, d, _ = M.jackknife_settling_interval(e[:7], t, 100.0, 0.05, n_subsets=50)
     assert np.isnan(lo) and np.isnan(hi) and d == 3  # subsets of 4 runs: too few
+
+
+def test_a_divergent_run_is_named_and_reported_without():
+    """One run whose errors are ~30 sigma of its covariance dominates A_k and the mean NEES;
+    summarize names it and gives both numbers."""
+    rng = np.random.default_rng(9)
+    n, K = 40, 60
+    t = np.arange(K + 1, dtype=float)
+    P = np.broadcast_to(np.diag([1e-4, 1e-4, 1e-6]), (n, K + 1, 3, 3)).copy()
+    e = rng.standard_normal((n, K + 1, 3)) * np.sqrt(np.diag(P[0, 0]))
+    e[7, 10:] *= 30.0
+    truth = np.zeros_like(e)
+    est = truth - e
+    cm = M.summarize(t, truth, est, P, window_s=20.0, n_boot=0)
+    assert cm.scalars["divergent_runs"] == [7]
+    keep = np.arange(n) != 7
+    expect = M.window_mean(M.actual_objective(e[keep]), t, 20.0)
+    assert cm.scalars["avg_objective_without_divergent"] == pytest.approx(expect, rel=1e-12)
+    assert cm.scalars["avg_objective"] > 10 * expect
+    assert cm.scalars["nees_mean_without_divergent"] == pytest.approx(3.0, abs=0.5)
+    clean = M.summarize(t, truth[keep], est[keep], P[keep],
+                        window_s=20.0, n_boot=0)
+    assert clean.scalars["divergent_runs"] == []
+    assert clean.scalars["avg_objective_without_divergent"] is None
