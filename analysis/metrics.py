@@ -512,13 +512,25 @@ def summarize(t, truth, estimate, covariance, decision_time_s=None, pcrlb_series
     sc["divergent_runs"] = [int(i) for i in np.flatnonzero(div)]
     sc["avg_objective_without_divergent"] = sc["nees_mean_without_divergent"] = None
     keep = ~div
-    if div.any() and keep.sum() >= MIN_RUNS_FOR_A and np.isfinite(e[keep]).all():
+    if not window_ok:
+        reason = why
+    elif not div.any():
+        reason = "no divergent run"
+    elif keep.sum() < MIN_RUNS_FOR_A:
+        reason = (f"only {int(keep.sum())} runs are not divergent; a 3x3 sample covariance "
+                  f"needs >= {MIN_RUNS_FOR_A}")
+    elif not np.isfinite(e[keep]).all():
+        reason = "non-finite errors in a stacked run"
+    else:
+        reason = None
         sc["avg_objective_without_divergent"] = _finite_or_none(
             window_mean(actual_objective(e[keep]), t, window_s))
         sc["nees_mean_without_divergent"] = _finite_or_none(np.nanmean(q[keep].mean(axis=0)))
-    elif not div.any():
-        missing["avg_objective_without_divergent"] = missing["nees_mean_without_divergent"] = (
-            "no divergent run")
+        for key in ("avg_objective_without_divergent", "nees_mean_without_divergent"):
+            if sc[key] is None:
+                missing[key] = "not finite without the divergent runs"
+    if reason:
+        missing["avg_objective_without_divergent"] = missing["nees_mean_without_divergent"] = reason
 
     series = {"t": t, "A": A, "Jbar": Jbar, "pcrlb": pc, "nees": nees_series}
     return CellMetrics(sc, series, missing)
