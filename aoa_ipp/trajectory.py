@@ -11,6 +11,11 @@ from dataclasses import dataclass, field
 import numpy as np
 
 
+#: The per-step arrays of one run, in the order of the log format (``t`` aside).
+RUN_ARRAYS = ("truth", "estimate", "covariance", "omega", "bearings", "heard", "beacons",
+              "objective", "decision_time_s", "plan")
+
+
 @dataclass
 class Trajectory:
     """Arrays of a batch of closed-loop runs.
@@ -69,8 +74,6 @@ class Trajectory:
 
     def run(self, i: int) -> dict[str, np.ndarray]:
         """Arrays of the batch's i-th run (leading N dimension dropped)."""
-        names = ("truth", "estimate", "covariance", "omega", "bearings", "heard", "beacons",
-                 "objective", "decision_time_s", "plan")
-        out = {name: getattr(self, name)[i] for name in names}
+        out = {name: getattr(self, name)[i] for name in RUN_ARRAYS}
         out["t"] = self.t
         return out

@@ -43,6 +43,7 @@ from mcap.records import Channel, Chunk, Footer, Metadata, Schema, Statistics
 from mcap.well_known import MessageEncoding, SchemaEncoding
 from mcap.writer import CompressionType, Writer
 
+from aoa_ipp.trajectory import RUN_ARRAYS
 from pipeline.atomic import atomic_write
 
 try:
@@ -96,8 +97,7 @@ METADATA_KEYS = ("format", "config", "seed", "run_index", "model", "status", "er
 MODEL_KEYS = ("V", "T", "q", "sigma2", "sigma2_min", "omega_max", "d_min",
               "alpha", "beta", "kappa", "redraw")
 #: Keys of :meth:`Trajectory.run` (and of :attr:`RunLog.arrays`).
-ARRAY_KEYS = ("t", "truth", "estimate", "covariance", "omega", "bearings", "heard", "beacons",
-              "objective", "decision_time_s", "plan")
+ARRAY_KEYS = ("t",) + RUN_ARRAYS
 #: Fields that hold wall-clock timing and so differ between otherwise identical runs.
 TIMING_FIELDS = ("decision_time_s",)
 
@@ -316,19 +316,15 @@ def write_run(path, arrays: Mapping[str, Any], *, config: Mapping, seed: int, ru
             if not extras:
                 continue
             stamp = {"seconds": ns // 1_000_000_000, "nanos": ns % 1_000_000_000}
-            if pose_ok[k][0]:
-                x, y, _ = cols["truth"][k]
+            for ok, channel_id, key, qz, qw in ((pose_ok[k][0], truth_ch, "truth", tz, tw),
+                                                (pose_ok[k][1], est_ch, "estimate", ez, ew)):
+                if not ok:
+                    continue
+                x, y, _ = cols[key][k]
                 msg = PoseInFrame(timestamp=stamp, frame_id=FRAME_ID, pose={
                     "position": {"x": x, "y": y, "z": 0.0},
-                    "orientation": {"x": 0.0, "y": 0.0, "z": tz[k], "w": tw[k]}})
-                add(channel_id=truth_ch, log_time=ns, publish_time=ns, sequence=k,
-                    data=msg.SerializeToString())
-            if pose_ok[k][1]:
-                x, y, _ = cols["estimate"][k]
-                msg = PoseInFrame(timestamp=stamp, frame_id=FRAME_ID, pose={
-                    "position": {"x": x, "y": y, "z": 0.0},
-                    "orientation": {"x": 0.0, "y": 0.0, "z": ez[k], "w": ew[k]}})
-                add(channel_id=est_ch, log_time=ns, publish_time=ns, sequence=k,
+                    "orientation": {"x": 0.0, "y": 0.0, "z": qz[k], "w": qw[k]}})
+                add(channel_id=channel_id, log_time=ns, publish_time=ns, sequence=k,
                     data=msg.SerializeToString())
             msg = PosesInFrame(timestamp=stamp, frame_id=FRAME_ID, poses=[
                 {"position": {"x": bx, "y": by, "z": 0.0}, "orientation": {"w": 1.0}}

@@ -89,6 +89,16 @@ def _sigma(mean, L, pts):
 
 
 @_njit
+def _symmetrize_into(A, out):
+    """out = (A + A^T) / 2 for 3x3 A (the symmetrization of aoa_ipp.ukf.symmetrize)."""
+    for a in range(3):
+        for b in range(a, 3):
+            v = 0.5 * (A[a, b] + A[b, a])
+            out[a, b] = v
+            out[b, a] = v
+
+
+@_njit
 def _det3(A):
     return (A[0, 0] * (A[1, 1] * A[2, 2] - A[1, 2] * A[2, 1])
             - A[0, 1] * (A[1, 0] * A[2, 2] - A[1, 2] * A[2, 0])
@@ -175,11 +185,7 @@ def expand_level(mean, cov, omegas, beacons, heard, parents_per_run,
                     Pb[a, b] = acc
             for a in range(3):
                 Pb[a, a] += qdiag[a]
-            for a in range(3):
-                for b in range(a, 3):
-                    v = 0.5 * (Pb[a, b] + Pb[b, a])
-                    Pp[a, b] = v
-                    Pp[b, a] = v
+            _symmetrize_into(Pb, Pp)
             det_pred[i, j] = _det3(Pp)
             pd_pred[i, j] = _chol3(1.0, Pp, Lc)
             if store_cov:
@@ -276,11 +282,7 @@ def expand_level(mean, cov, omegas, beacons, heard, parents_per_run,
                     for k in range(B):
                         acc += KS[a, k] * K[b, k]
                     Pb[a, b] = Pp[a, b] - acc
-            for a in range(3):
-                for b in range(a, 3):
-                    v = 0.5 * (Pb[a, b] + Pb[b, a])
-                    Pu[a, b] = v
-                    Pu[b, a] = v
+            _symmetrize_into(Pb, Pu)
             det_upd[i, j] = _det3(Pu)
             tr_upd[i, j] = Pu[0, 0] + Pu[1, 1] + Pu[2, 2]
             pd_upd[i, j] = _chol3(1.0, Pu, Lc)
