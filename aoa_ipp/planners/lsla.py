@@ -39,6 +39,18 @@ from .base import Belief, Decision, Planner, check_int
 from .lsla_kernel import HAVE_NUMBA, expand_level
 
 BRANCH_MODES = ("all", "leaf")
+
+
+def node_objective(level, objective: str) -> np.ndarray:
+    """Objective of every child of a level (same shape as ``level["det_upd"]``) from the
+    kernel's per-child summaries; +inf where the scored covariance is not positive definite
+    (such a node is infeasible)."""
+    if objective == "predicted":
+        return np.where(level["pd_pred"], level["det_pred"], np.inf)
+    value = {"posterior": level["det_upd"], "trace": level["tr_upd"]}.get(objective)
+    if value is None:  # logdet
+        value = np.log(np.where(level["pd_upd"], level["det_upd"], 1.0))
+    return np.where(level["pd_upd"], value, np.inf)
 BACKENDS = ("auto", "numba", "numpy")
 
 
@@ -137,15 +149,6 @@ class LSLA(Planner):
                        pd_upd=np.zeros(shape, dtype=bool))
         return res
 
-    def _node_objective(self, level) -> np.ndarray:
-        """Objective of every child of a level (N, P, m); +inf where the scored covariance is
-        not positive definite (such a node is infeasible)."""
-        if self.objective == "predicted":
-            return np.where(level["pd_pred"], level["det_pred"], np.inf)
-        value = {"posterior": level["det_upd"], "trace": level["tr_upd"]}.get(self.objective)
-        if value is None:  # logdet
-            value = np.log(np.where(level["pd_upd"], level["det_upd"], 1.0))
-        return np.where(level["pd_upd"], value, np.inf)
 
     def _decide(self, state, belief: Belief, model: ModelParams, ukf: UKFParams):
         """Decide for N runs: returns ``(Decision, state)``; see :class:`Decision` for shapes.
@@ -183,7 +186,7 @@ class LSLA(Planner):
             # One prediction per level: sigma points drawn once per parent, m turn rates broadcast.
             need_update = not (predicted and j == l)  # a leaf's update is used by nothing then
             level = self._expand(mean, cov, omegas, bj, heard, need_update, j < l, model, ukf)
-            node_obj = self._node_objective(level)  # (N, P, m)
+            node_obj = node_objective(level, self.objective)  # (N, P, m)
             clearance = level["clearance"]
             node_ok = ~(clearance < model.d_min) & np.isfinite(node_obj)
             size = mean.shape[1] * m

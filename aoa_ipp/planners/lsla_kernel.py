@@ -9,8 +9,8 @@ innovation covariance solved by an unrolled Cholesky factorization. Agreement wi
 numpy path is tested to ~1e-12 relative; the numpy path stays the reference
 (``LSLA(backend="numpy")``).
 
-Shapes: mean (M, 3), cov (M, 3, 3), omegas (m,), beacons (N, B, 2) and heard (N, B) for the
-N runs, with parent i belonging to run ``i // parents_per_run``. Outputs: predicted means
+Shapes: mean (M, 3), cov (M, 3, 3), omegas (m,) shared by all parents (:func:`expand_nodes`:
+(M, m), a row per parent), beacons (N, B, 2) and heard (N, B) for the N runs, with parent i belonging to run ``i // parents_per_run``. Outputs: predicted means
 (M, m, 3); predicted and updated covariances (M, m, 3, 3) — only with ``store_cov``, else
 empty (the leaf level needs none); the distance to the nearest heard beacon (M, m) (+inf
 with none heard); and per child (M, m): det of the predicted covariance, det and trace of
@@ -108,8 +108,26 @@ def _det3(A):
 @_njit
 def expand_level(mean, cov, omegas, beacons, heard, parents_per_run,
                  V, T, qdiag, sigma2, sigma2_min, wm, wc, lam, redraw, need_update, store_cov):
+    """The m children of every parent, all parents sharing the turn rates ``omegas`` (m,)."""
+    return _expand(mean, cov, omegas.reshape(1, omegas.shape[0]), beacons, heard, parents_per_run,
+                   V, T, qdiag, sigma2, sigma2_min, wm, wc, lam, redraw, need_update, store_cov)
+
+
+@_njit
+def expand_nodes(mean, cov, omegas, beacons, heard, parents_per_run,
+                 V, T, qdiag, sigma2, sigma2_min, wm, wc, lam, redraw, need_update, store_cov):
+    """Like :func:`expand_level` with turn rates of its own for every parent: ``omegas`` (M, m)
+    (row i for parent i). Deep searches use it to hold a node's turn rate (m = 1)."""
+    return _expand(mean, cov, omegas, beacons, heard, parents_per_run,
+                   V, T, qdiag, sigma2, sigma2_min, wm, wc, lam, redraw, need_update, store_cov)
+
+
+@_njit
+def _expand(mean, cov, omegas, beacons, heard, parents_per_run,
+            V, T, qdiag, sigma2, sigma2_min, wm, wc, lam, redraw, need_update, store_cov):
     M = mean.shape[0]
-    m = omegas.shape[0]
+    m = omegas.shape[1]
+    shared = omegas.shape[0] == 1
     B = beacons.shape[1]
     n_lam = 3.0 + lam
     nan = math.nan
@@ -143,10 +161,12 @@ def expand_level(mean, cov, omegas, beacons, heard, parents_per_run,
     sphi = np.empty(7)
     cos_half = np.empty(m)
     sin_half = np.empty(m)
-    for j in range(m):
-        cos_half[j] = math.cos(0.5 * T * omegas[j])
-        sin_half[j] = math.sin(0.5 * T * omegas[j])
     for i in range(M):
+        row = 0 if shared else i
+        if i == 0 or not shared:
+            for j in range(m):
+                cos_half[j] = math.cos(0.5 * T * omegas[row, j])
+                sin_half[j] = math.sin(0.5 * T * omegas[row, j])
         run = i // parents_per_run
         if not _chol3(n_lam, cov[i], L):
             m_pred[i] = nan; clearance[i] = nan
@@ -158,7 +178,7 @@ def expand_level(mean, cov, omegas, beacons, heard, parents_per_run,
             cphi[s] = math.cos(pts[s, 2])
             sphi[s] = math.sin(pts[s, 2])
         for j in range(m):
-            w = omegas[j]
+            w = omegas[row, j]
             # --- predict: Eq. 1 on every sigma point; cos/sin(phi + T w / 2) by the addition
             # formula from per-parent and per-turn-rate values (equal to ~1 ulp)
             for s in range(7):

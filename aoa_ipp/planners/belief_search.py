@@ -1,0 +1,140 @@
+"""What the deep planners (``tree``, ``cem``) share: node expansion, branch cost, steer-away.
+
+A *node* is a belief reached by a branch of turn rates from the filter's current belief,
+evaluated as in LSLA (docs/MODEL.md §Planners): a UKF prediction with the node's turn rate
+and the covariance-only update with R at the predicted mean, using the beacons the vehicle
+hears now. Branches are sequences of *levels*; a level holds its turn rate for ``hold``
+filter steps, and every one of those steps is a node (its objective counts, and Eq. 16 is
+checked at its predicted position). Nodes are stored flat, ``(M, ...)``, with ``run (M,)``
+naming the run each belongs to, so each run may keep a different number of nodes.
+
+Branch cost (with o_s the node objective at filter step s = 1..S of the branch, and
+:func:`aoa_ipp.planners.lsla.node_objective` giving o_s):
+
+- ``branch="all"``: ``C = sum_s discount**(s-1) o_s``; ``branch="leaf"``: ``C = o_S``;
+- plus ``terminal_weight * log det P_S`` (the posterior covariance of the last node), the
+  terminal cost: with it a long branch is scored by where it ends, not only by its first
+  steps, whose det P is orders of magnitude larger than the later ones'.
+
+With ``discount = 1`` and ``terminal_weight = 0`` the cost is LSLA's, bit for bit.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..model import ModelParams, kinematics
+from ..objectives import score
+from ..ukf import UKFParams
+from .lsla import node_objective
+from .lsla_kernel import expand_nodes
+
+SUMMARIES = ("mean", "p_pred", "cov", "clearance", "det_pred", "det_upd", "tr_upd",
+             "pd_pred", "pd_upd")
+
+
+def beacons_at(beacons, velocity, step: int, model: ModelParams, predict_beacons: bool):
+    """Beacon positions (N, B, 2) the look-ahead uses at filter step ``step`` (1-based)."""
+    return beacons + (step * model.T) * velocity if predict_beacons else beacons
+
+
+def expand(mean, cov, omegas, run, beacons, heard, model: ModelParams, ukf: UKFParams) -> dict:
+    """Evaluate children of M nodes with the compiled level kernel.
+
+    mean (M, 3), cov (M, 3, 3); omegas (M, c), row i the turn rates of node i's c children;
+    run (M,) int; beacons (N, B, 2), heard (N, B) per run. Returns a dict of (M, c, ...)
+    arrays: ``mean`` (predicted), ``cov`` (updated covariance), ``clearance`` (distance
+    to the nearest heard beacon), ``det_pred``, ``det_upd``, ``tr_upd``, ``pd_pred``,
+    ``pd_upd`` (see :mod:`aoa_ipp.planners.lsla_kernel`).
+    """
+    wm, wc = ukf.weights
+    out = expand_nodes(np.ascontiguousarray(mean), np.ascontiguousarray(cov),
+                       np.ascontiguousarray(omegas, dtype=float),
+                       np.ascontiguousarray(beacons[run]), np.ascontiguousarray(heard[run]), 1,
+                       model.V, model.T, np.diag(model.Q).copy(), model.sigma2, model.sigma2_min,
+                       wm, wc, ukf.lam, ukf.redraw, True, True)
+    res = dict(zip(SUMMARIES, out))
+    res.pop("p_pred")
+    return res
+
+
+@dataclass(frozen=True)
+class BranchCost:
+    """The branch cost of the module docstring for one planner's settings."""
+
+    objective: str
+    branch: str
+    discount: float = 1.0
+    terminal_weight: float = 0.0
+
+    def add(self, cost, node_obj, step: int):
+        """Running cost after the node at filter step ``step`` (1-based): arrays of one shape."""
+        if self.branch == "leaf":
+            return node_obj
+        if self.discount != 1.0:
+            node_obj = self.discount ** (step - 1) * node_obj
+        return cost + node_obj
+
+    def total(self, cost, level: dict):
+        """Cost of branches ending at the nodes of ``level`` (the terminal cost added)."""
+        if self.terminal_weight == 0.0:
+            return cost
+        return cost + self.terminal_weight * node_objective(level, "logdet")
+
+
+def feasible(level: dict, node_obj, model: ModelParams):
+    """Eq. 16 and a finite objective: which evaluated nodes may lie on a chosen branch."""
+    return ~(level["clearance"] < model.d_min) & np.isfinite(node_obj)
+
+
+def steer_away(mean0, cov0, beacons, velocity, heard, omegas, levels: int, hold: int,
+               objective: str, predict_beacons: bool, model: ModelParams, ukf: UKFParams):
+    """The all-infeasible fallback of LSLA for R runs, level by level and greedily.
+
+    At every level take the turn rate (of ``omegas``, (m,)) whose node is farthest from the
+    nearest active beacon, the level's nodes counting by their smallest clearance over the
+    ``hold`` steps (NaN, a broken candidate, counts as nearest). Returns ``branch (R,
+    levels)``, ``plan (R, levels, 2)`` — the level-end positions, or where a node below a
+    broken covariance has none, the noise-free Eq. 1 path from the last finite one — and
+    ``cost (R,)``: the objective of the first level's last node, or of the current
+    covariance if that is not finite. With ``hold = 1`` this is LSLA's rule exactly.
+    """
+    R, m = mean0.shape[0], omegas.shape[0]
+    rows = np.arange(R)
+    run = rows
+    mean, cov = mean0, cov0
+    x = mean0
+    branch = np.empty((R, levels))
+    plan = np.empty((R, levels, 2))
+    cost = None
+    step = 0
+    for j in range(levels):
+        child_omegas = np.broadcast_to(omegas, (R, m))
+        clear = np.full((R, m), np.inf)
+        m_j, c_j = mean, cov
+        for h in range(hold):
+            step += 1
+            b = beacons_at(beacons, velocity, step, model, predict_beacons)
+            if h == 0:
+                level = expand(m_j, c_j, child_omegas, run, b, heard, model, ukf)
+                m_j, c_j = level["mean"], level["cov"]  # (R, m, ...)
+            else:
+                level = expand(m_j.reshape(R * m, 3), c_j.reshape(R * m, 3, 3),
+                               child_omegas.reshape(R * m, 1), np.repeat(run, m), b, heard,
+                               model, ukf)
+                level = {k: v.reshape((R, m) + v.shape[2:]) for k, v in level.items()}
+                m_j, c_j = level["mean"], level["cov"]
+            c = np.where(np.isnan(level["clearance"]), -np.inf, level["clearance"])
+            clear = np.minimum(clear, c)
+        pick = np.argmax(clear, axis=1)
+        branch[:, j] = omegas[pick]
+        if j == 0:
+            cost = node_objective(level, objective)[rows, pick]
+        mean, cov = m_j[rows, pick], c_j[rows, pick]
+        for _ in range(hold):
+            x = kinematics(x, branch[:, j], model)
+        x = np.where(np.isfinite(mean).all(-1, keepdims=True), mean, x)
+        plan[:, j] = x[:, :2]
+    cost = np.where(np.isfinite(cost), cost, score(cov0, objective))
+    return branch, plan, cost

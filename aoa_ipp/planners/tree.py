@@ -1,0 +1,252 @@
+"""Deep look-ahead by pruned tree search over beliefs (``planner=tree``, docs/MODEL.md §Planners).
+
+The covariance of a node does not depend on future measurement values (the update is
+covariance-only, R at the predicted mean), so looking ahead is a deterministic search over
+beliefs. The tree has ``depth`` levels; every node has ``m`` children with the turn rates
+``np.linspace(-omega_max, omega_max, m)`` (as LSLA), each held for ``hold`` filter steps,
+evaluated by :func:`aoa_ipp.planners.belief_search.expand` (the compiled LSLA level
+kernel). Branch cost, terminal cost and feasibility (Eq. 16, finite objective, at every
+filter step) are those of :mod:`aoa_ipp.planners.belief_search`.
+
+Pruning, after each level but the last, per run:
+
+1. infeasible nodes are dropped (no feasible branch passes through them);
+2. ``beam = K > 0``: keep the K nodes of least partial cost (the cost of the branch if it
+   ended there, terminal cost included; ties to the lower index);
+3. ``dominance``: reduced value iteration (Atanasov et al., ICRA 2014, the eps-delta
+   algebraic redundancy): in order of partial cost, a node is dropped when an already kept
+   node of the same run is within ``prune_radius`` km in position and ``prune_heading`` rad
+   in heading (wrapped) and dominates it: its partial cost is <= and its covariance is
+   below ``(1 + prune_tol)`` times the node's, ``P_j < (1 + eps) P_i`` in the Loewner order
+   (strictly: ``(1 + eps) P_i - P_j`` positive definite). The node of least partial cost is
+   never dropped.
+
+Kept nodes stay in lexicographic order of their branches (first level most significant),
+so with no pruning (``beam = 0``, ``dominance = False``) and ``hold = 1`` the chosen leaf
+is the first minimum over the same costs as LSLA's, and the decision equals LSLA(l=depth, m)
+bit for bit. If no branch of a run is feasible the vehicle steers away
+(:func:`aoa_ipp.planners.belief_search.steer_away`). Every step is elementwise over nodes
+or a reduction within one run's nodes, so a run's decision does not depend on the batch.
+
+Decision: ``branch (N, depth)`` the turn rates of the chosen branch's levels, ``plan (N,
+depth, 2)`` its level-end positions, ``cost`` the chosen branch's cost.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass
+
+import numpy as np
+
+from ..model import ModelParams
+from ..objectives import OBJECTIVES
+from ..ukf import UKFParams
+from .base import Belief, Decision, Planner
+from .belief_search import BranchCost, beacons_at, expand, feasible, steer_away
+from .lsla import BRANCH_MODES, node_objective
+from .lsla_kernel import _chol3, _njit, _wrap
+
+
+def _check(cond: bool, key: str, rule: str, value) -> None:
+    if not cond:
+        raise ValueError(f"{key}: {rule} (got {value!r})")
+
+
+@dataclass(frozen=True)
+class TreeParams:
+    """Parameters of the pruned tree search (module docstring; docs/MODEL.md §Planners).
+
+    Defaults: a 10 s horizon (5 levels of 2 s) with 3 turn rates and a beam of 27 per depth,
+    under 20 ms per decision on one core (bench/bench.py --only deep).
+    """
+
+    depth: int = 5
+    hold: int = 2
+    m: int = 3
+    beam: int = 27
+    dominance: bool = False
+    prune_radius: float = 0.03
+    prune_heading: float = 0.05
+    prune_tol: float = 0.05
+    objective: str = "posterior"
+    branch: str = "all"
+    discount: float = 1.0
+    terminal_weight: float = 0.0
+    predict_beacons: bool = False
+
+    def __post_init__(self):
+        for key, low in (("depth", 1), ("hold", 1), ("m", 2), ("beam", 0)):
+            v = getattr(self, key)
+            _check(isinstance(v, int) and not isinstance(v, bool) and v >= low, key,
+                   f"must be an integer >= {low}", v)
+        for key in ("dominance", "predict_beacons"):
+            _check(isinstance(getattr(self, key), bool), key, "must be a bool", getattr(self, key))
+        for key in ("prune_radius", "prune_heading", "prune_tol", "terminal_weight"):
+            v = getattr(self, key)
+            _check(isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+                   and v >= 0, key, "must be finite and >= 0", v)
+            object.__setattr__(self, key, float(v))
+        v = self.discount
+        _check(isinstance(v, (int, float)) and not isinstance(v, bool) and 0 < v <= 1,
+               "discount", "must be in (0, 1]", v)
+        object.__setattr__(self, "discount", float(v))
+        _check(self.objective in OBJECTIVES, "objective", f"must be one of {OBJECTIVES}", self.objective)
+        _check(self.branch in BRANCH_MODES, "branch", f"must be one of {BRANCH_MODES}", self.branch)
+
+
+@_njit
+def dominance_keep(order, run, pos, heading, cov, cost, radius, dheading, tol):
+    """Greedy eps-delta pruning (module docstring, item 3) of M nodes -> keep (M,) bool.
+
+    order (M,) visits the nodes run by run, each run's in increasing partial cost; run (M,),
+    pos (M, 2), heading (M,), cov (M, 3, 3), cost (M,).
+    """
+    M = order.shape[0]
+    keep = np.zeros(M, dtype=np.bool_)
+    kept = np.empty(M, dtype=np.int64)
+    n_kept = 0
+    D = np.empty((3, 3))
+    L = np.empty((3, 3))
+    current = -1
+    for a in range(M):
+        i = order[a]
+        if run[i] != current:
+            current = run[i]
+            n_kept = 0
+        dominated = False
+        for b in range(n_kept):
+            j = kept[b]
+            if cost[j] > cost[i]:
+                continue
+            if (pos[i, 0] - pos[j, 0]) ** 2 + (pos[i, 1] - pos[j, 1]) ** 2 > radius * radius:
+                continue
+            if abs(_wrap(heading[i] - heading[j])) > dheading:
+                continue
+            for r in range(3):
+                for c in range(3):
+                    D[r, c] = (1.0 + tol) * cov[i, r, c] - cov[j, r, c]
+            if _chol3(1.0, D, L):
+                dominated = True
+                break
+        if not dominated:
+            keep[i] = True
+            kept[n_kept] = i
+            n_kept += 1
+    return keep
+
+
+class TreeSearch(Planner):
+    """Pruned deep look-ahead (module docstring); memoryless (``state`` passed through)."""
+
+    name = "tree"
+
+    def __init__(self, params: TreeParams | None = None, **overrides):
+        self.p = params if params is not None else TreeParams(**overrides)
+        if params is not None and overrides:
+            raise ValueError("TreeSearch takes a TreeParams or keyword parameters, not both")
+        self.plan_points = self.p.depth
+        self.cost_rule = BranchCost(self.p.objective, self.p.branch, self.p.discount,
+                                    self.p.terminal_weight)
+
+    def params(self) -> dict:
+        return asdict(self.p)
+
+    def __repr__(self) -> str:
+        return f"TreeSearch({self.p!r})"
+
+    def turn_rates(self, model: ModelParams) -> np.ndarray:
+        return np.linspace(-model.omega_max, model.omega_max, self.p.m)
+
+    def _prune(self, run, mean, cov, ranked):
+        """Indices (ascending) of the nodes kept by the beam and dominance rules."""
+        p = self.p
+        idx = np.arange(run.shape[0])
+        order = np.lexsort((idx, ranked, run))  # by run, then partial cost, then index
+        if p.beam:
+            first = np.searchsorted(run[order], run[order], side="left")
+            order = order[np.arange(order.shape[0]) - first < p.beam]
+        if p.dominance:
+            keep = dominance_keep(order, run, np.ascontiguousarray(mean[:, :2]),
+                                  np.ascontiguousarray(mean[:, 2]), cov, ranked,
+                                  p.prune_radius, p.prune_heading, p.prune_tol)
+            order = order[keep[order]]
+        return np.sort(order)
+
+    def search(self, belief: Belief, model: ModelParams, ukf: UKFParams):
+        """Run the search for N runs: ``(Decision, nodes_evaluated)``, the second the number
+        of filter-step node evaluations (the kernel's children) of the whole batch."""
+        p = self.p
+        omegas = self.turn_rates(model)
+        m = p.m
+        mean0 = np.asarray(belief.mean, dtype=float)
+        cov0 = np.asarray(belief.cov, dtype=float)
+        n = mean0.shape[0]
+        heard = np.asarray(belief.heard, dtype=bool)
+        beacons = np.where(heard[..., None], np.asarray(belief.beacons, dtype=float), 0.0)
+        velocity = (np.where(heard[..., None], np.asarray(belief.beacon_velocity, dtype=float), 0.0)
+                    if p.predict_beacons else None)
+
+        run = np.arange(n)
+        mean, cov = mean0, cov0
+        cost = np.zeros(n)
+        turns = np.zeros((n, 0), dtype=np.int64)  # turn-rate index of every level so far
+        waypoints = np.zeros((n, 0, 2))
+        evaluated = 0
+        step = 0
+        ranked = cost
+        for j in range(1, p.depth + 1):
+            M = run.shape[0]
+            if M == 0:
+                break
+            k = np.tile(np.arange(m), M)  # child c = parent * m + k
+            child_run = np.repeat(run, m)
+            ok = np.ones(M * m, dtype=bool)
+            cost = np.repeat(cost, m)
+            for h in range(p.hold):
+                step += 1
+                b = beacons_at(beacons, velocity, step, model, p.predict_beacons)
+                if h == 0:
+                    level = expand(mean, cov, np.broadcast_to(omegas, (M, m)), run, b, heard, model, ukf)
+                else:
+                    level = expand(mean, cov, omegas[k][:, None], child_run, b, heard, model, ukf)
+                level = {key: v.reshape((M * m,) + v.shape[2:]) for key, v in level.items()}
+                evaluated += M * m
+                obj = node_objective(level, p.objective)
+                ok &= feasible(level, obj, model)
+                cost = self.cost_rule.add(cost, obj, step)
+                mean, cov = level["mean"], level["cov"]
+            ranked = self.cost_rule.total(cost, level)
+            keep = np.flatnonzero(ok)
+            if j < p.depth and keep.size:
+                sub = self._prune(child_run[keep], mean[keep], cov[keep], ranked[keep])
+                keep = keep[sub]
+            parent = keep // m
+            run, mean, cov = child_run[keep], mean[keep], cov[keep]
+            cost, ranked = cost[keep], ranked[keep]
+            turns = np.concatenate([turns[parent], k[keep, None]], axis=1)
+            waypoints = np.concatenate([waypoints[parent], mean[:, None, :2]], axis=1)
+
+        chosen_cost = np.full(n, np.inf)
+        branch = np.empty((n, p.depth))
+        plan = np.empty((n, p.depth, 2))
+        if run.size:
+            # first minimum per run: nodes are in (run, lexicographic) order
+            order = np.lexsort((np.arange(run.size), ranked, run))
+            first = order[np.searchsorted(run[order], np.unique(run))]
+            done = run[first]
+            chosen_cost[done] = ranked[first]
+            branch[done] = omegas[turns[first]]
+            plan[done] = waypoints[first]
+        away = ~np.isfinite(chosen_cost)
+        if away.any():
+            r = np.flatnonzero(away)
+            b_away, p_away, c_away = steer_away(
+                mean0[r], cov0[r], beacons[r], None if velocity is None else velocity[r],
+                heard[r], omegas, p.depth, p.hold, p.objective, p.predict_beacons, model, ukf)
+            branch[r], plan[r], chosen_cost[r] = b_away, p_away, c_away
+            evaluated += r.size * m * p.depth * p.hold
+        decision = Decision(omega=branch[:, 0].copy(), cost=chosen_cost, branch=branch, plan=plan)
+        return decision, evaluated
+
+    def _decide(self, state, belief: Belief, model: ModelParams, ukf: UKFParams):
+        return self.search(belief, model, ukf)[0], state
