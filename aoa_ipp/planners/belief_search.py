@@ -39,21 +39,30 @@ def beacons_at(beacons, velocity, step: int, model: ModelParams, predict_beacons
     return beacons + (step * model.T) * velocity if predict_beacons else beacons
 
 
-def expand(mean, cov, omegas, run, beacons, heard, model: ModelParams, ukf: UKFParams) -> dict:
+def kernel_constants(model: ModelParams, ukf: UKFParams) -> tuple:
+    """The model and UKF arguments of the level kernel, computed once per decision."""
+    wm, wc = ukf.weights
+    return (model.V, model.T, np.diag(model.Q).copy(), model.sigma2, model.sigma2_min,
+            wm, wc, ukf.lam, ukf.redraw)
+
+
+def expand(mean, cov, omegas, run, beacons, heard, consts: tuple) -> dict:
     """Evaluate children of M nodes with the compiled level kernel.
 
     mean (M, 3), cov (M, 3, 3); omegas (M, c), row i the turn rates of node i's c children;
-    run (M,) int; beacons (N, B, 2), heard (N, B) per run. Returns a dict of (M, c, ...)
-    arrays: ``mean`` (predicted), ``cov`` (updated covariance), ``clearance`` (distance
-    to the nearest heard beacon), ``det_pred``, ``det_upd``, ``tr_upd``, ``pd_pred``,
-    ``pd_upd`` (see :mod:`aoa_ipp.planners.lsla_kernel`).
+    run: (M,) int, the run of every node, or an int P when the nodes are P per run in run
+    order; beacons (N, B, 2), heard (N, B) per run; consts from :func:`kernel_constants`.
+    Returns a dict of (M, c, ...) arrays: ``mean`` (predicted), ``cov`` (updated
+    covariance), ``clearance`` (distance to the nearest heard beacon), ``det_pred``,
+    ``det_upd``, ``tr_upd``, ``pd_pred``, ``pd_upd`` (see :mod:`aoa_ipp.planners.lsla_kernel`).
     """
-    wm, wc = ukf.weights
+    if isinstance(run, (int, np.integer)):
+        per_run = int(run)
+    else:
+        per_run, beacons, heard = 1, beacons[run], heard[run]
     out = expand_nodes(np.ascontiguousarray(mean), np.ascontiguousarray(cov),
-                       np.ascontiguousarray(omegas, dtype=float),
-                       np.ascontiguousarray(beacons[run]), np.ascontiguousarray(heard[run]), 1,
-                       model.V, model.T, np.diag(model.Q).copy(), model.sigma2, model.sigma2_min,
-                       wm, wc, ukf.lam, ukf.redraw, True, True)
+                       np.ascontiguousarray(omegas, dtype=float), np.ascontiguousarray(beacons),
+                       np.ascontiguousarray(heard), per_run, *consts, True, True)
     res = dict(zip(SUMMARIES, out))
     res.pop("p_pred")
     return res
@@ -102,7 +111,7 @@ def steer_away(mean0, cov0, beacons, velocity, heard, omegas, levels: int, hold:
     """
     R, m = mean0.shape[0], omegas.shape[0]
     rows = np.arange(R)
-    run = rows
+    consts = kernel_constants(model, ukf)
     mean, cov = mean0, cov0
     x = mean0
     branch = np.empty((R, levels))
@@ -117,12 +126,11 @@ def steer_away(mean0, cov0, beacons, velocity, heard, omegas, levels: int, hold:
             step += 1
             b = beacons_at(beacons, velocity, step, model, predict_beacons)
             if h == 0:
-                level = expand(m_j, c_j, child_omegas, run, b, heard, model, ukf)
+                level = expand(m_j, c_j, child_omegas, 1, b, heard, consts)
                 m_j, c_j = level["mean"], level["cov"]  # (R, m, ...)
             else:
                 level = expand(m_j.reshape(R * m, 3), c_j.reshape(R * m, 3, 3),
-                               child_omegas.reshape(R * m, 1), np.repeat(run, m), b, heard,
-                               model, ukf)
+                               child_omegas.reshape(R * m, 1), m, b, heard, consts)
                 level = {k: v.reshape((R, m) + v.shape[2:]) for k, v in level.items()}
                 m_j, c_j = level["mean"], level["cov"]
             c = np.where(np.isnan(level["clearance"]), -np.inf, level["clearance"])

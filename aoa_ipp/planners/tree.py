@@ -42,7 +42,7 @@ from ..model import ModelParams
 from ..objectives import OBJECTIVES
 from ..ukf import UKFParams
 from .base import Belief, Decision, Planner
-from .belief_search import BranchCost, beacons_at, expand, feasible, steer_away
+from .belief_search import BranchCost, beacons_at, expand, feasible, kernel_constants, steer_away
 from .lsla import BRANCH_MODES, node_objective
 from .lsla_kernel import _chol3, _njit, _wrap
 
@@ -102,7 +102,7 @@ def dominance_keep(order, run, pos, heading, cov, cost, radius, dheading, tol):
     pos (M, 2), heading (M,), cov (M, 3, 3), cost (M,).
     """
     M = order.shape[0]
-    keep = np.zeros(M, dtype=np.bool_)
+    keep = np.zeros(run.shape[0], dtype=np.bool_)
     kept = np.empty(M, dtype=np.int64)
     n_kept = 0
     D = np.empty((3, 3))
@@ -186,6 +186,7 @@ class TreeSearch(Planner):
         velocity = (np.where(heard[..., None], np.asarray(belief.beacon_velocity, dtype=float), 0.0)
                     if p.predict_beacons else None)
 
+        consts = kernel_constants(model, ukf)
         run = np.arange(n)
         mean, cov = mean0, cov0
         cost = np.zeros(n)
@@ -206,9 +207,9 @@ class TreeSearch(Planner):
                 step += 1
                 b = beacons_at(beacons, velocity, step, model, p.predict_beacons)
                 if h == 0:
-                    level = expand(mean, cov, np.broadcast_to(omegas, (M, m)), run, b, heard, model, ukf)
+                    level = expand(mean, cov, np.broadcast_to(omegas, (M, m)), run, b, heard, consts)
                 else:
-                    level = expand(mean, cov, omegas[k][:, None], child_run, b, heard, model, ukf)
+                    level = expand(mean, cov, omegas[k][:, None], child_run, b, heard, consts)
                 level = {key: v.reshape((M * m,) + v.shape[2:]) for key, v in level.items()}
                 evaluated += M * m
                 obj = node_objective(level, p.objective)

@@ -1,0 +1,202 @@
+"""Receding-horizon optimisation of continuous turn-rate sequences by the cross-entropy method
+(``planner=cem``, docs/MODEL.md §Planners).
+
+A plan is a sequence of ``horizon`` turn rates in [-omega_max, omega_max], each held for
+``hold`` filter steps. Per decision and run, for ``iterations`` rounds: draw ``samples``
+sequences ``clip(mu + sigma z, -omega_max, omega_max)``, ``z ~ N(0, I)`` from the run's own
+planner stream (the first sample of every round is ``clip(mu)`` itself, no noise); score
+each by the branch cost of :mod:`aoa_ipp.planners.belief_search` along its beliefs (the
+same node evaluation, Eq. 16 at every filter step, infeasible = +inf); refit ``mu`` and
+``sigma`` (per level) to the mean and standard deviation of the ``elites`` best feasible
+samples, ``sigma`` floored at ``min_std * omega_max``. The sequence of least cost seen in
+any round is the plan; its first turn rate is applied. The next decision starts from it
+shifted by one filter step (with ``hold > 1`` the shifted per-step sequence is averaged
+back over each level's steps; the last level repeats) with ``sigma = init_std *
+omega_max``. If no sample of a run is feasible the vehicle steers away as LSLA does with m
+= 3 turn rates (:func:`aoa_ipp.planners.belief_search.steer_away`).
+
+State (:class:`CEMState`): the runs' generators and their previous plans, so a run's
+decision depends only on its own belief and stream: bit-identical under any batch split.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass
+
+import numpy as np
+
+from ..model import ModelParams
+from ..objectives import OBJECTIVES
+from ..ukf import UKFParams
+from .base import Belief, Decision, Planner
+from .belief_search import BranchCost, beacons_at, expand, feasible, kernel_constants, steer_away
+from .lsla import BRANCH_MODES, node_objective
+from .tree import _check
+
+#: turn rates the steer-away fallback chooses from (LSLA's default m)
+STEER_AWAY_RATES = 3
+
+
+@dataclass(frozen=True)
+class CEMParams:
+    """Parameters of the cross-entropy planner (module docstring; docs/MODEL.md §Planners)."""
+
+    horizon: int = 10
+    hold: int = 2
+    samples: int = 48
+    elites: int = 6
+    iterations: int = 4
+    init_std: float = 0.5
+    min_std: float = 0.05
+    objective: str = "posterior"
+    branch: str = "all"
+    discount: float = 1.0
+    terminal_weight: float = 0.0
+    predict_beacons: bool = False
+
+    def __post_init__(self):
+        for key, low in (("horizon", 1), ("hold", 1), ("samples", 2), ("elites", 1), ("iterations", 1)):
+            v = getattr(self, key)
+            _check(isinstance(v, int) and not isinstance(v, bool) and v >= low, key,
+                   f"must be an integer >= {low}", v)
+        _check(self.elites <= self.samples, "elites", f"must be <= samples = {self.samples}", self.elites)
+        for key in ("init_std", "min_std", "terminal_weight"):
+            v = getattr(self, key)
+            _check(isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+                   and v >= 0, key, "must be finite and >= 0", v)
+            object.__setattr__(self, key, float(v))
+        v = self.discount
+        _check(isinstance(v, (int, float)) and not isinstance(v, bool) and 0 < v <= 1,
+               "discount", "must be in (0, 1]", v)
+        object.__setattr__(self, "discount", float(v))
+        _check(isinstance(self.predict_beacons, bool), "predict_beacons", "must be a bool",
+               self.predict_beacons)
+        _check(self.objective in OBJECTIVES, "objective", f"must be one of {OBJECTIVES}", self.objective)
+        _check(self.branch in BRANCH_MODES, "branch", f"must be one of {BRANCH_MODES}", self.branch)
+
+
+@dataclass
+class CEMState:
+    """rngs: the N runs' planner streams (advanced by every decision); plan (N, horizon):
+    each run's previous plan, shifted (NaN before the first decision: start from 0)."""
+
+    rngs: list
+    plan: np.ndarray
+
+
+class CEM(Planner):
+    """Cross-entropy receding-horizon planner (module docstring)."""
+
+    name = "cem"
+
+    def __init__(self, params: CEMParams | None = None, **overrides):
+        if params is not None and overrides:
+            raise ValueError("CEM takes a CEMParams or keyword parameters, not both")
+        self.p = params if params is not None else CEMParams(**overrides)
+        self.plan_points = self.p.horizon
+        self.cost_rule = BranchCost(self.p.objective, self.p.branch, self.p.discount,
+                                    self.p.terminal_weight)
+
+    def params(self) -> dict:
+        return asdict(self.p)
+
+    def __repr__(self) -> str:
+        return f"CEM({self.p!r})"
+
+    def init_state(self, rngs, model: ModelParams) -> CEMState:
+        return CEMState(list(rngs), np.full((len(rngs), self.p.horizon), np.nan))
+
+    def score(self, omegas, mean0, cov0, beacons, velocity, heard, model, ukf):
+        """Branch costs of S sequences per run: omegas (N, S, H) -> cost (N, S), level-end
+        positions (N, S, H, 2)."""
+        p = self.p
+        n, S, H = omegas.shape
+        consts = kernel_constants(model, ukf)
+        mean = np.repeat(mean0, S, axis=0)
+        cov = np.repeat(cov0, S, axis=0)
+        flat = omegas.reshape(n * S, H)
+        cost = np.zeros(n * S)
+        ok = np.ones(n * S, dtype=bool)
+        waypoints = np.empty((n * S, H, 2))
+        step = 0
+        for j in range(H):
+            for _ in range(p.hold):
+                step += 1
+                b = beacons_at(beacons, velocity, step, model, p.predict_beacons)
+                level = expand(mean, cov, flat[:, j:j + 1], S, b, heard, consts)
+                level = {key: v[:, 0] for key, v in level.items()}
+                obj = node_objective(level, p.objective)
+                ok &= feasible(level, obj, model)
+                cost = self.cost_rule.add(cost, obj, step)
+                mean, cov = level["mean"], level["cov"]
+            waypoints[:, j] = mean[:, :2]
+        total = np.where(ok, self.cost_rule.total(cost, level), np.inf)
+        return total.reshape(n, S), waypoints.reshape(n, S, H, 2)
+
+    def _shift(self, plan):
+        """The previous plans (N, H) shifted by one filter step (module docstring)."""
+        steps = np.repeat(plan, self.p.hold, axis=1)
+        steps = np.concatenate([steps[:, 1:], steps[:, -1:]], axis=1)
+        return steps.reshape(plan.shape[0], self.p.horizon, self.p.hold).mean(axis=2)
+
+    def search(self, state: CEMState, belief: Belief, model: ModelParams, ukf: UKFParams):
+        """``(Decision, new_state, nodes_evaluated)`` for the N runs of ``state``."""
+        p = self.p
+        mean0 = np.asarray(belief.mean, dtype=float)
+        cov0 = np.asarray(belief.cov, dtype=float)
+        n = mean0.shape[0]
+        if state is None or len(state.rngs) != n:
+            raise ValueError("CEM.decide needs the state from init_state for the same N runs")
+        heard = np.asarray(belief.heard, dtype=bool)
+        beacons = np.where(heard[..., None], np.asarray(belief.beacons, dtype=float), 0.0)
+        velocity = (np.where(heard[..., None], np.asarray(belief.beacon_velocity, dtype=float), 0.0)
+                    if p.predict_beacons else None)
+        w = model.omega_max
+        H, S = p.horizon, p.samples
+        mu = np.where(np.isnan(state.plan), 0.0, state.plan)
+        sigma = np.full((n, H), p.init_std * w)
+        best_cost = np.full(n, np.inf)
+        best = np.zeros((n, H))
+        best_plan = np.zeros((n, H, 2))
+        rows = np.arange(n)
+        for _ in range(p.iterations):
+            z = np.stack([rng.standard_normal((S - 1, H)) for rng in state.rngs])
+            z = np.concatenate([np.zeros((n, 1, H)), z], axis=1)
+            omegas = np.clip(mu[:, None, :] + sigma[:, None, :] * z, -w, w)
+            cost, waypoints = self.score(omegas, mean0, cov0, beacons, velocity, heard, model, ukf)
+            order = np.argsort(cost, axis=1, kind="stable")
+            top = order[:, 0]
+            better = cost[rows, top] < best_cost
+            best_cost = np.where(better, cost[rows, top], best_cost)
+            best = np.where(better[:, None], omegas[rows, top], best)
+            best_plan = np.where(better[:, None, None], waypoints[rows, top], best_plan)
+            elite = order[:, :p.elites]
+            finite = np.isfinite(np.take_along_axis(cost, elite, axis=1))  # (N, E)
+            chosen = np.take_along_axis(omegas, elite[..., None], axis=1)  # (N, E, H)
+            count = finite.sum(axis=1)[:, None]
+            wgt = finite[..., None]
+            with np.errstate(invalid="ignore", divide="ignore"):
+                e_mean = np.where(wgt, chosen, 0.0).sum(axis=1) / count
+                e_var = np.where(wgt, (chosen - e_mean[:, None, :]) ** 2, 0.0).sum(axis=1) / count
+            refit = count > 0  # a run with no feasible elite keeps its distribution
+            mu = np.where(refit, e_mean, mu)
+            sigma = np.where(refit, np.maximum(np.sqrt(e_var), p.min_std * w), sigma)
+        evaluated = p.iterations * S * H * p.hold * n
+
+        branch, plan, chosen_cost = best, best_plan, best_cost
+        away = ~np.isfinite(best_cost)
+        if away.any():
+            r = np.flatnonzero(away)
+            b_away, p_away, c_away = steer_away(
+                mean0[r], cov0[r], beacons[r], None if velocity is None else velocity[r],
+                heard[r], np.linspace(-w, w, STEER_AWAY_RATES), H, p.hold, p.objective,
+                p.predict_beacons, model, ukf)
+            branch, plan, chosen_cost = branch.copy(), plan.copy(), chosen_cost.copy()
+            branch[r], plan[r], chosen_cost[r] = b_away, p_away, c_away
+            evaluated += r.size * STEER_AWAY_RATES * H * p.hold
+        decision = Decision(omega=branch[:, 0].copy(), cost=chosen_cost, branch=branch, plan=plan)
+        return decision, CEMState(state.rngs, self._shift(branch)), evaluated
+
+    def _decide(self, state, belief: Belief, model: ModelParams, ukf: UKFParams):
+        decision, state, _ = self.search(state, belief, model, ukf)
+        return decision, state
