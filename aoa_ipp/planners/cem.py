@@ -140,7 +140,8 @@ class CEM(Planner):
         return steps.reshape(plan.shape[0], self.p.horizon, self.p.hold).mean(axis=2)
 
     def search(self, state: CEMState, belief: Belief, model: ModelParams, ukf: UKFParams):
-        """``(Decision, new_state, nodes_evaluated)`` for the N runs of ``state``."""
+        """``(Decision, new_state, nodes_evaluated, steered_away)`` for the N runs of
+        ``state``; the last (N,) bool: the runs none of whose samples was feasible."""
         p = self.p
         mean0 = np.asarray(belief.mean, dtype=float)
         cov0 = np.asarray(belief.cov, dtype=float)
@@ -195,8 +196,8 @@ class CEM(Planner):
             branch[r], plan[r], chosen_cost[r] = b_away, p_away, c_away
             evaluated += r.size * STEER_AWAY_RATES * H * p.hold
         decision = Decision(omega=branch[:, 0].copy(), cost=chosen_cost, branch=branch, plan=plan)
-        return decision, CEMState(state.rngs, self._shift(branch)), evaluated
+        return decision, CEMState(state.rngs, self._shift(branch)), evaluated, away
 
     def _decide(self, state, belief: Belief, model: ModelParams, ukf: UKFParams):
-        decision, state, _ = self.search(state, belief, model, ukf)
+        decision, state, _, _ = self.search(state, belief, model, ukf)
         return decision, state

@@ -173,8 +173,9 @@ class TreeSearch(Planner):
         return np.sort(order)
 
     def search(self, belief: Belief, model: ModelParams, ukf: UKFParams):
-        """Run the search for N runs: ``(Decision, nodes_evaluated)``, the second the number
-        of filter-step node evaluations (the kernel's children) of the whole batch."""
+        """Run the search for N runs: ``(Decision, nodes_evaluated, steered_away)``: the
+        number of filter-step node evaluations (the kernel's children) of the whole batch,
+        and (N,) bool, the runs with no feasible branch."""
         p = self.p
         omegas = self.turn_rates(model)
         m = p.m
@@ -247,7 +248,7 @@ class TreeSearch(Planner):
             branch[r], plan[r], chosen_cost[r] = b_away, p_away, c_away
             evaluated += r.size * m * p.depth * p.hold
         decision = Decision(omega=branch[:, 0].copy(), cost=chosen_cost, branch=branch, plan=plan)
-        return decision, evaluated
+        return decision, evaluated, away
 
     def _decide(self, state, belief: Belief, model: ModelParams, ukf: UKFParams):
         return self.search(belief, model, ukf)[0], state
