@@ -10,20 +10,26 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .registry import BeaconSpec, register_beacons
+from .schema import ParamError, Params, param, rules
+
 
 @dataclass(frozen=True)
-class StationaryBeacons:
-    """Beacons fixed at ``positions`` ((x, y) pairs, km)."""
+class StationaryBeacons(Params):
+    """Beacons fixed at ``positions`` ((x, y) pairs, km), distinct and finite."""
 
-    positions: tuple[tuple[float, float], ...]
+    positions: tuple[tuple[float, float], ...] | None = param(
+        None, rules.optional(rules.each(rules.each(rules.finite()))), unit="km",
+        doc="[[x, y], ...] of every beacon (required)")
 
-    def __post_init__(self):
-        pos = np.asarray(self.positions, dtype=float)
-        if pos.ndim != 2 or pos.shape[1] != 2 or pos.shape[0] < 1:
-            raise ValueError(f"StationaryBeacons.positions must be (B, 2), got shape {pos.shape}")
-        if not np.all(np.isfinite(pos)):
-            raise ValueError("StationaryBeacons.positions must be finite")
-        object.__setattr__(self, "positions", tuple(tuple(map(float, p)) for p in pos))
+    def check(self):
+        if not self.positions:
+            raise ParamError("positions", "stationary beacons need positions [[x, y], ...]")
+        seen = {}
+        for i, p in enumerate(self.positions):
+            if p in seen:
+                raise ParamError(f"positions[{i}]", f"duplicates beacon {seen[p]} at {list(p)!r}")
+            seen[p] = i
 
     @property
     def count(self) -> int:
@@ -36,7 +42,7 @@ class StationaryBeacons:
 
 
 @dataclass(frozen=True)
-class RandomWaypointBeacons:
+class RandomWaypointBeacons(Params):
     """Random-waypoint mobility in the square ``[-area/2, area/2]^2``.
 
     Each beacon starts at a uniform random point and moves in a straight line at ``speed``
@@ -44,28 +50,21 @@ class RandomWaypointBeacons:
     toward a new target. Everything is drawn from the run's own ``rng``.
     """
 
-    count: int = 3
-    area: float = 20.0
-    speed: float = 0.050
+    count: int = param(3, rules.at_least(1), doc="number of beacons")
+    area: float = param(20.0, rules.positive(), unit="km",
+                        doc="side of the square centred on the origin")
+    speed: float = param(0.050, rules.positive(), unit="km/s", doc="beacon speed")
 
-    def __post_init__(self):
-        if int(self.count) < 1:
-            raise ValueError(f"RandomWaypointBeacons.count must be >= 1, got {self.count}")
-        if not (np.isfinite(self.area) and self.area > 0):
-            raise ValueError(f"RandomWaypointBeacons.area must be > 0, got {self.area}")
-        if not (np.isfinite(self.speed) and self.speed >= 0):
-            raise ValueError(f"RandomWaypointBeacons.speed must be >= 0, got {self.speed}")
-
-    def _check_step(self, T: float):
-        if self.speed * T > self.area:
-            raise ValueError(f"RandomWaypointBeacons: a step of speed * T = {self.speed * T} km "
-                             f"exceeds the square's side {self.area} km")
+    def check_model(self, model):
+        if self.area < self.speed * model.T:
+            raise ParamError("area", f"must be >= beacons.speed * T = {self.speed * model.T!r} "
+                             "km: a beacon would cross its square more than once per step "
+                             f"(got {self.area!r})")
 
     def _uniform(self, rng, size):
         return rng.uniform(-self.area / 2, self.area / 2, size=size)
 
     def track(self, n_steps: int, T: float, rng: np.random.Generator):
-        self._check_step(T)
         B = int(self.count)
         pos = np.empty((n_steps + 1, B, 2))
         vel = np.zeros((n_steps + 1, B, 2))
@@ -107,3 +106,8 @@ def active_mask(loss: tuple[tuple[int, float], ...], n_beacons: int, t: np.ndarr
             raise ValueError(f"loss schedule names beacon {beacon} but there are {n_beacons} beacons")
         mask[t >= time, int(beacon)] = False
     return mask
+
+
+register_beacons(BeaconSpec("random_waypoint", RandomWaypointBeacons,
+                            doc="random-waypoint mobile beacons in a square"))
+register_beacons(BeaconSpec("stationary", StationaryBeacons, doc="beacons at fixed positions"))

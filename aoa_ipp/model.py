@@ -5,40 +5,33 @@ Units: km, s, rad. States are ``(..., 3)`` arrays ``[x, y, phi]``; beacon positi
 """
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 
 from .angles import wrap
+from .schema import Params, param, rules
 
 
 @dataclass(frozen=True)
-class ModelParams:
-    """Immutable parameters of the vehicle and the AOA sensor (SPEC "Model").
+class ModelParams(Params):
+    """Immutable parameters of the vehicle and the AOA sensor (docs/MODEL.md §Model).
 
     Defaults are the paper's scenario 1: V = 30 m/s, omega_max = 0.1 rad/s, T = 1 s.
     """
 
-    V: float = 0.030
-    T: float = 1.0
-    omega_max: float = 0.1
-    q: tuple[float, float, float] = (1e-4, 1e-4, 1e-4)
-    sigma2: float = 6.8e-6
-    sigma2_min: float = 3.04e-4
-    d_min: float = 0.1
-
-    def __post_init__(self):
-        object.__setattr__(self, "q", tuple(float(v) for v in self.q))
-        for name in ("V", "T", "omega_max", "sigma2_min"):
-            value = getattr(self, name)
-            if not (np.isfinite(value) and value > 0):
-                raise ValueError(f"ModelParams.{name} must be finite and > 0, got {value!r}")
-        if not (np.isfinite(self.sigma2) and self.sigma2 >= 0):
-            raise ValueError(f"ModelParams.sigma2 must be finite and >= 0, got {self.sigma2!r}")
-        if not (np.isfinite(self.d_min) and self.d_min >= 0):
-            raise ValueError(f"ModelParams.d_min must be finite and >= 0, got {self.d_min!r}")
-        if len(self.q) != 3 or not all(np.isfinite(v) and v >= 0 for v in self.q):
-            raise ValueError(f"ModelParams.q must be 3 finite values >= 0, got {self.q!r}")
+    V: float = param(0.030, rules.positive(), unit="km/s", doc="vehicle speed")
+    T: float = param(1.0, rules.positive(), unit="s", doc="sample period")
+    omega_max: float = param(0.1, rules.positive(), unit="rad/s", doc="largest turn rate")
+    q: tuple[float, float, float] = param(
+        (1e-4, 1e-4, 1e-4), rules.each(rules.non_negative()), unit="km^2/s^2, rad^2/s^2",
+        doc="process noise intensities; Q = diag(q T^2 / 2)")
+    sigma2: float = param(6.8e-6, rules.non_negative(), unit="rad^2/km^2",
+                          doc="bearing variance per squared km of distance (Eq. 7)")
+    sigma2_min: float = param(3.04e-4, rules.positive(), unit="rad^2",
+                              doc="bearing variance floor (Eq. 7)")
+    d_min: float = param(0.1, rules.non_negative(), unit="km",
+                         doc="closest allowed approach to a beacon (Eq. 16)")
 
     @property
     def Q(self) -> np.ndarray:

@@ -13,13 +13,17 @@ random numbers).
 """
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+import math
+from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
 from .angles import wrap
 from .beacons import RandomWaypointBeacons, StationaryBeacons, active_mask
 from .model import ModelParams, bearings, kinematics, measurement_variance
+from .registry import beacon_models
+from .schema import ParamError, Params, param, rules
 from .planners.base import Belief, Planner
 from .trajectory import Trajectory
 from .ukf import CovarianceNotPositiveDefinite, UKFParams, cholesky3, predict, update
@@ -56,6 +60,7 @@ class Scenario:
         if not (np.isfinite(self.duration) and self.duration >= self.model.T):
             raise ValueError(f"Scenario.duration must be >= T, got {self.duration}")
         active_mask(self.loss, self.beacons.count, np.zeros(1))  # validates beacon indices
+        self.beacons.check_model(self.model)
 
     @property
     def n_steps(self) -> int:
@@ -80,6 +85,114 @@ class Scenario:
         lo, hi = pts.min(axis=0), pts.max(axis=0)
         pad = max(2.0, 0.1 * float(np.max(hi - lo)))
         return (float(lo[0] - pad), float(hi[0] + pad), float(lo[1] - pad), float(hi[1] + pad))
+
+
+#: Most time steps a run may have (duration / T): every step is simulated and logged.
+MAX_STEPS = 1_000_000
+
+
+@dataclass(frozen=True)
+class LossEvent(Params):
+    """Beacon ``beacon`` (0-based) is no longer heard from ``time`` s on."""
+
+    beacon: int = param(0, doc="index of the beacon")
+    time: float = param(0.0, rules.finite(), unit="s", doc="time from which it is unheard")
+
+
+def _beacons_from(value):
+    """A beacon model from ``{"kind": name, **its parameters}`` (or a model already)."""
+    if isinstance(value, Params):
+        return value
+    if not isinstance(value, dict):
+        raise ParamError("beacons", f"must be a mapping with a kind (got {value!r})")
+    values = dict(value)
+    kind = values.pop("kind", None)
+    if kind not in beacon_models:
+        raise ParamError("beacons.kind", f"must be one of {', '.join(beacon_models.names())} "
+                         f"(got {kind!r})")
+    return beacon_models.get(kind).params.from_dict(values, prefix="beacons")
+
+
+def beacon_kind(beacons) -> str:
+    """The registered name of a beacon model's class."""
+    for name, spec in beacon_models.items():
+        if type(beacons) is spec.params:
+            return name
+    raise ValueError(f"{type(beacons).__name__} is not a registered beacon model")
+
+
+@dataclass(frozen=True)
+class ScenarioParams(ModelParams):
+    """One experiment's parameters as configured (``scenario.*``; docs/MODEL.md §Scenarios):
+    the model (the fields of :class:`ModelParams`), duration, start, the diagonal of the
+    prior, the beacons, the beacon losses and the final window of the analysis.
+
+    Defaults are the paper's scenario 1. :meth:`build` gives the :class:`Scenario`.
+    """
+
+    name: str = param("s1", doc="scenario name")
+    duration: float = param(500.0, rules.positive(), unit="s", doc="length of a run")
+    x0: tuple[float, float, float] = param((0.0, 0.0, math.pi), rules.each(rules.finite()),
+                                           unit="km, km, rad", doc="true start [x, y, phi]")
+    P0: tuple[float, float, float] = param(
+        (2.25, 2.25, 0.0076), rules.each(rules.finite()), unit="km^2, km^2, rad^2",
+        doc="diagonal of the prior covariance; the filter starts at x0 + e, e ~ N(0, P0)")
+    beacons: Any = param(RandomWaypointBeacons(), doc="beacon model: kind and its parameters")
+    loss: tuple[LossEvent, ...] = param((), doc="beacon losses [{beacon, time}, ...]")
+    window_s: float = param(200.0, rules.positive(), unit="s",
+                            doc="final window of the average objective and settling time")
+
+    def __post_init__(self):
+        object.__setattr__(self, "beacons", _beacons_from(self.beacons))
+        super().__post_init__()
+
+    def check(self):
+        for i, v in enumerate(self.P0):
+            if not v > 0:
+                raise ParamError(f"P0[{i}]", "P0 must be positive definite: every diagonal "
+                                 f"entry must be > 0 (got {v!r})")
+        steps = self.duration / self.T
+        if steps < 1 or abs(steps - round(steps)) > 1e-9 * max(1.0, steps):
+            raise ParamError("duration", f"must be a positive multiple of scenario.T = "
+                             f"{self.T!r} (got {self.duration!r})")
+        if steps > MAX_STEPS:
+            raise ParamError("duration", f"duration / T = {steps:.3g} steps per run; at most "
+                             f"{MAX_STEPS:.0e} (every step of every run is logged)")
+        if self.window_s > self.duration:
+            raise ParamError("window_s", f"must be <= scenario.duration = {self.duration!r} "
+                             f"(got {self.window_s!r})")
+        try:
+            self.beacons.check_model(self)
+        except ParamError as err:
+            raise err.within("beacons") from None
+        count, lost = self.beacons.count, {}
+        for i, event in enumerate(self.loss):
+            key = f"loss[{i}]"
+            if not 0 <= event.beacon < count:
+                raise ParamError(f"{key}.beacon", f"beacon index out of range: {event.beacon} "
+                                 f"but there are {count} beacons (0..{count - 1})")
+            if event.beacon in lost:
+                raise ParamError(f"{key}.beacon", f"beacon {event.beacon} is already lost by "
+                                 f"scenario.loss[{lost[event.beacon]}]")
+            lost[event.beacon] = i
+            if not 0 <= event.time <= self.duration:
+                raise ParamError(f"{key}.time", f"must be in [0, scenario.duration = "
+                                 f"{self.duration!r}] (got {event.time!r})")
+
+    def to_dict(self) -> dict:
+        out = super().to_dict()
+        out["beacons"] = {"kind": beacon_kind(self.beacons), **self.beacons.to_dict()}
+        return out
+
+    @property
+    def model(self) -> ModelParams:
+        return ModelParams(**{name: getattr(self, name)
+                              for name in ModelParams.__dataclass_fields__})
+
+    def build(self) -> "Scenario":
+        return Scenario(model=self.model, duration=self.duration, x0=np.asarray(self.x0),
+                        P0=np.diag(np.asarray(self.P0)), beacons=self.beacons,
+                        loss=tuple((e.beacon, e.time) for e in self.loss), name=self.name)
 
 
 def run_streams(seed: int, run: int) -> dict[str, np.random.Generator]:

@@ -21,6 +21,7 @@ import numpy as np
 
 from .angles import circular_mean, wrap
 from .model import ModelParams, bearings, kinematics, measurement_variance
+from .schema import Params, param, rules
 
 N_STATE = 3
 
@@ -43,26 +44,24 @@ class CovarianceNotPositiveDefinite(FloatingPointError):
 
 
 @dataclass(frozen=True)
-class UKFParams:
-    """Sigma-point parameters and the sigma-point convention of the update.
+class UKFParams(Params):
+    """Sigma-point parameters and the sigma-point convention of the update
+    (docs/MODEL.md §Estimator).
 
     ``redraw=True`` (default, filterpy 2.x and Stone Soup) draws fresh sigma points from
     the predicted mean and covariance before the update; ``redraw=False`` (filterpy 1.4.5)
     reuses the propagated points. The planner uses the same convention as the filter.
+    The paper does not give alpha, beta, kappa; alpha=1, beta=2, kappa=0 keeps the weights
+    non-negative for n = 3.
     """
 
-    alpha: float = 1.0
-    beta: float = 2.0
-    kappa: float = 0.0
-    redraw: bool = True
-
-    def __post_init__(self):
-        if not (np.isfinite(self.alpha) and self.alpha > 0):
-            raise ValueError(f"UKFParams.alpha must be > 0, got {self.alpha!r}")
-        if not np.isfinite(self.beta) or not np.isfinite(self.kappa):
-            raise ValueError("UKFParams.beta and kappa must be finite")
-        if N_STATE + self.lam <= 0:
-            raise ValueError(f"UKFParams: n + lambda = {N_STATE + self.lam} must be > 0")
+    alpha: float = param(1.0, rules.positive(), doc="spread of the sigma points")
+    beta: float = param(2.0, rules.finite(), doc="prior-distribution term of the central "
+                        "covariance weight (2 is optimal for a Gaussian)")
+    kappa: float = param(0.0, rules.greater_than(
+        -N_STATE, " so that n + lambda = alpha^2 (3 + kappa) > 0"), doc="secondary scaling")
+    redraw: bool = param(True, doc="draw fresh sigma points before the update (false: reuse "
+                         "the propagated points)")
 
     @property
     def lam(self) -> float:

@@ -127,19 +127,13 @@ def test_planner_and_estimator_defaults_are_specs(hydra_conf):
     assert composed([])["estimator"] == dict(alpha=1.0, beta=2.0, kappa=0.0, redraw=True)
 
 
-def test_rig_defaults_mirror_the_planner(hydra_conf):
-    """conf/planner/rig.yaml and RIGConfig carry RIGTree's own defaults (except bounds)."""
-    signature = inspect.signature(RIGTree.__init__).parameters
-    rig = composed(["planner=rig"])["planner"]
-    for name in ("n_samples", "r_near", "step", "budget", "prune_radius", "replan_every",
-                 "objective"):
-        assert rig[name] == signature[name].default, name
-        assert getattr(C.RIGConfig, name) == signature[name].default or \
-            getattr(C.RIGConfig, name).name == signature[name].default, name
-    signature = inspect.signature(LSLA.__init__).parameters
-    lsla = composed(["planner=lsla"])["planner"]
-    for name in ("l", "m", "objective", "branch", "predict_beacons"):
-        assert lsla[name] == signature[name].default, name
+def test_planner_defaults_are_the_science_defaults(hydra_conf):
+    """The composed planner configs carry the defaults of the planners' parameter classes."""
+    from aoa_ipp.planners.lsla import LSLAParams
+    from aoa_ipp.planners.rig import RIGParams
+
+    assert composed(["planner=rig"])["planner"] == {"name": "rig", **RIGParams().to_dict()}
+    assert composed(["planner=lsla"])["planner"] == {"name": "lsla", **LSLAParams().to_dict()}
 
 
 def test_runner_defaults(hydra_conf):

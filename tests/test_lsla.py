@@ -317,12 +317,12 @@ def test_run_alone_equals_run_in_batch(l, m, objective):
 def test_params_and_factory():
     p = LSLA(4, 7, "trace", "leaf", True)
     assert p.name == "lsla" and p.plan_points == 4
-    assert p.params() == {"l": 4, "m": 7, "objective": "trace", "branch": "leaf", "predict_beacons": True,
-                          "backend": p.backend}
-    q = make_planner("lsla", **p.params())
-    assert isinstance(q, LSLA) and q.params() == p.params()
-    assert LSLA().params() == {"l": 3, "m": 3, "objective": "posterior", "branch": "all",
-                               "predict_beacons": False, "backend": LSLA().backend}
+    assert p.params.to_dict() == {"l": 4, "m": 7, "objective": "trace", "branch": "leaf",
+                                  "predict_beacons": True}
+    q = make_planner("lsla", **p.params.to_dict())
+    assert isinstance(q, LSLA) and q.params == p.params
+    assert LSLA().params.to_dict() == {"l": 3, "m": 3, "objective": "posterior", "branch": "all",
+                                       "predict_beacons": False}
 
 
 @pytest.mark.parametrize("kwargs", [

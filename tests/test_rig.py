@@ -294,11 +294,11 @@ def test_fallback_when_tree_is_empty():
 def test_make_planner_and_params():
     p = make_planner("rig", n_samples=9, r_near=4.0)
     assert isinstance(p, RIGTree) and p.name == "rig" and p.plan_points == 1
-    prm = p.params()
+    prm = p.params.to_dict()
     assert prm["n_samples"] == 9 and prm["r_near"] == 4.0
     assert set(prm) == {"n_samples", "r_near", "step", "budget", "prune_radius", "replan_every",
                         "objective", "bounds"}
-    assert RIGTree(**prm).params() == prm
+    assert RIGTree(**prm).params == p.params
 
 
 @pytest.mark.parametrize("kw", [
@@ -309,7 +309,7 @@ def test_make_planner_and_params():
     dict(bounds=(0.0, 1.0, 0.0, float("inf"))), dict(bounds="box"), dict(r_near="10"),
 ])
 def test_bad_params_raise(kw):
-    with pytest.raises(ValueError, match="RIGTree"):
+    with pytest.raises(ValueError, match=f"^{next(iter(kw))}(\\[\\d\\])?: "):
         RIGTree(**kw)
 
 

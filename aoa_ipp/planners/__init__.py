@@ -1,27 +1,21 @@
-"""Planners behind one interface (:class:`Planner`): LSLA, RIG-tree, straight, loiter."""
+"""Planners behind one interface (:class:`Planner`) and the planner registry.
+
+Every module of this package registers its planners (:func:`aoa_ipp.registry.register_planner`);
+installed plugins add theirs through the entry-point group ``aoa_ipp.planners``.
+"""
 from __future__ import annotations
 
 from .base import Belief, Decision, Planner
-from .simple import Loiter, Straight
-
-PLANNER_NAMES = ("lsla", "rig", "straight", "loiter")
 
 
-def make_planner(name: str, **params) -> Planner:
-    """Build a planner by its config name with its parameters (see ``conf/planner``)."""
-    if name == "lsla":
-        from .lsla import LSLA
+def make_planner(name: str, scenario=None, **params) -> Planner:
+    """Build the registered planner ``name`` from its parameters (keyword values of its
+    :class:`aoa_ipp.schema.Params` class); ``scenario`` is what planners that need the world
+    (RIG's sampling box) are built for."""
+    from ..registry import planners
 
-        return LSLA(**params)
-    if name == "rig":
-        from .rig import RIGTree
-
-        return RIGTree(**params)
-    if name == "straight":
-        return Straight()
-    if name == "loiter":
-        return Loiter()
-    raise ValueError(f"unknown planner {name!r}; expected one of {', '.join(PLANNER_NAMES)}")
+    spec = planners.get(name)
+    return spec.build(spec.params.from_dict(params), scenario)
 
 
-__all__ = ["Belief", "Decision", "Planner", "make_planner", "PLANNER_NAMES", "Straight", "Loiter"]
+__all__ = ["Belief", "Decision", "Planner", "make_planner"]

@@ -1,7 +1,6 @@
 """The planner interface: decide the next turn rate for a batch of runs at once."""
 from __future__ import annotations
 
-import numbers
 import time
 from abc import ABC, abstractmethod
 from dataclasses import dataclass
@@ -13,13 +12,14 @@ from ..model import ModelParams
 from ..ukf import UKFParams
 
 
-def check_int(owner: str, name: str, value, minimum: int) -> int:
-    """A planner parameter that must be an integer >= ``minimum`` (bools refused)."""
-    if isinstance(value, (bool, np.bool_)) or not isinstance(value, numbers.Integral):
-        raise ValueError(f"{owner}.{name} must be an integer >= {minimum}, got {value!r}")
-    if value < minimum:
-        raise ValueError(f"{owner}.{name} must be >= {minimum}, got {value!r}")
-    return int(value)
+def params_from_args(params_class: type, args: tuple, kw: dict):
+    """A planner constructor's parameters: one ``params_class`` instance, or its fields given
+    positionally and by keyword (``LSLA(3, 5)``, ``LSLA(l=3, m=5)``)."""
+    if len(args) == 1 and isinstance(args[0], params_class):
+        if kw:
+            raise TypeError(f"give either a {params_class.__name__} or its fields, not both")
+        return args[0]
+    return params_class(*args, **kw)
 
 
 @dataclass
@@ -65,6 +65,8 @@ class Planner(ABC):
     """
 
     name: str = "planner"
+    #: the planner's parameters (an :class:`aoa_ipp.schema.Params` of its registered class)
+    params = None
     #: number of waypoints P in :attr:`Decision.branch` / :attr:`Decision.plan`
     plan_points: int = 1
 
@@ -83,6 +85,3 @@ class Planner(ABC):
     def _decide(self, state: Any, belief: Belief, model: ModelParams, ukf: UKFParams):
         ...
 
-    def params(self) -> dict:
-        """The planner's parameters (logged with every run)."""
-        return {}

@@ -28,6 +28,7 @@ does not depend on the other runs of the batch (bit for bit).
 """
 from __future__ import annotations
 
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -35,45 +36,50 @@ from .. import ukf as ukf_mod
 from ..model import ModelParams, distances, kinematics
 from ..objectives import OBJECTIVES, det3, score, trace3
 from ..ukf import UKFParams
-from .base import Belief, Decision, Planner, check_int
+from ..registry import PlannerSpec, register_planner
+from ..schema import Params, param, rules
+from .base import Belief, Decision, Planner, params_from_args as _params
 from .lsla_kernel import HAVE_NUMBA, expand_level
 
 BRANCH_MODES = ("all", "leaf")
 BACKENDS = ("auto", "numba", "numpy")
 
 
-class LSLA(Planner):
-    """l-step look-ahead planner (SPEC "Planner 1"), memoryless (``state`` is passed through).
+@dataclass(frozen=True)
+class LSLAParams(Params):
+    """Parameters of the l-step look-ahead (docs/MODEL.md §Planners)."""
 
-    Parameters
-    ----------
-    l : look-ahead depth, >= 1.
-    m : children per node (turn rates evenly spaced over [-omega_max, omega_max]), >= 2.
-    objective : one of :data:`aoa_ipp.objectives.OBJECTIVES`.
-    branch : ``"all"`` (sum of node objectives along the branch) or ``"leaf"``.
-    predict_beacons : if True (beyond the paper), beacons at depth j are placed at
-        ``beacons + j * T * beacon_velocity``; if False (the paper) they stay where they are.
-    backend : how a tree level is evaluated: ``"numba"`` (compiled node-by-node kernel,
-        :mod:`aoa_ipp.planners.lsla_kernel`), ``"numpy"`` (the batched :mod:`aoa_ipp.ukf`
-        reference), or ``"auto"`` (numba when installed). Both compute the same UKF; the
-        kernel's updated covariances agree with numpy's to ~1e-14 relative.
+    l: int = param(3, rules.at_least(1), unit="levels", doc="look-ahead depth")  # noqa: E741
+    m: int = param(3, rules.at_least(2), doc="children per node: turn rates evenly spaced "
+                   "over [-omega_max, omega_max]")
+    objective: str = param("posterior", rules.one_of(*OBJECTIVES),
+                           doc="node objective: det after the covariance-only update "
+                           "(posterior), det before it (predicted, Eq. 11 literally), trace, "
+                           "log det")
+    branch: str = param("all", rules.one_of(*BRANCH_MODES),
+                        doc="branch cost: sum of node objectives (all) or the leaf's (leaf)")
+    predict_beacons: bool = param(False, doc="move mobile beacons on at their current "
+                                  "velocity during the look-ahead (beyond the paper)")
+
+
+class LSLA(Planner):
+    """l-step look-ahead planner (docs/MODEL.md §Planners), memoryless (``state`` is passed
+    through).
+
+    ``LSLA(params)`` or ``LSLA(l, m, ...)`` with the fields of :class:`LSLAParams`.
+    ``backend`` chooses how a tree level is evaluated: ``"numba"`` (compiled node-by-node
+    kernel, :mod:`aoa_ipp.planners.lsla_kernel`), ``"numpy"`` (the batched
+    :mod:`aoa_ipp.ukf` reference), or ``"auto"`` (numba when installed). Both compute the
+    same UKF; the kernel's updated covariances agree with numpy's to ~1e-14 relative. The
+    backend is not a parameter of the science, so it is not in the config.
     """
 
     name = "lsla"
 
-    def __init__(self, l: int = 3, m: int = 3, objective: str = "posterior", branch: str = "all",
-                 predict_beacons: bool = False, backend: str = "auto"):
-        self.l = check_int("LSLA", "l", l, 1)
-        self.m = check_int("LSLA", "m", m, 2)
-        if objective not in OBJECTIVES:
-            raise ValueError(f"LSLA.objective must be one of {OBJECTIVES}, got {objective!r}")
-        if branch not in BRANCH_MODES:
-            raise ValueError(f"LSLA.branch must be one of {BRANCH_MODES}, got {branch!r}")
-        if not isinstance(predict_beacons, (bool, np.bool_)):
-            raise ValueError(f"LSLA.predict_beacons must be a bool, got {predict_beacons!r}")
-        self.objective = objective
-        self.branch = branch
-        self.predict_beacons = bool(predict_beacons)
+    def __init__(self, *args, backend: str = "auto", **kw):
+        self.params = p = _params(LSLAParams, args, kw)
+        self.l, self.m = p.l, p.m
+        self.objective, self.branch, self.predict_beacons = p.objective, p.branch, p.predict_beacons
         self.plan_points = self.l
         if backend not in BACKENDS:
             raise ValueError(f"LSLA.backend must be one of {BACKENDS}, got {backend!r}")
@@ -81,12 +87,8 @@ class LSLA(Planner):
             raise ValueError("LSLA.backend='numba' needs the numba package")
         self.backend = "numba" if backend == "auto" and HAVE_NUMBA else ("numpy" if backend == "auto" else backend)
 
-    def params(self) -> dict:
-        return {"l": self.l, "m": self.m, "objective": self.objective, "branch": self.branch,
-                "predict_beacons": self.predict_beacons, "backend": self.backend}
-
     def __repr__(self) -> str:
-        return "LSLA(" + ", ".join(f"{k}={v!r}" for k, v in self.params().items()) + ")"
+        return f"LSLA({self.params!r}, backend={self.backend!r})"
 
     def turn_rates(self, model: ModelParams) -> np.ndarray:
         """The m candidate turn rates of every node, shape (m,)."""
@@ -236,3 +238,10 @@ class LSLA(Planner):
                 plan[:, j] = np.where(feasible[:, None], plan[:, j], x[:, :2])
         decision = Decision(omega=branch[:, 0].copy(), cost=chosen_cost, branch=branch, plan=plan)
         return decision, state
+
+
+SPEC = register_planner(PlannerSpec(
+    name="lsla", params=LSLAParams, build=lambda params, scenario: LSLA(params),
+    report_keys=("l", "m", "branch", "objective"),
+    nodes_per_decision=lambda p: sum(p.m ** j for j in range(1, p.l + 1)),
+    plan="branch", group_key="branch", doc="l-step look-ahead over the turn rate (the paper's planner)"))

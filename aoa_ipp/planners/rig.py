@@ -44,7 +44,6 @@ generator, so a run's tree and decision do not depend on the other runs (bit for
 """
 from __future__ import annotations
 
-import numbers
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -55,18 +54,9 @@ from ..model import ModelParams
 from ..objectives import OBJECTIVES, score
 from ..ukf import UKFParams
 from .lsla_kernel import HAVE_NUMBA, expand_level
-from .base import Belief, Decision, Planner, check_int
-
-
-def _check_float(name: str, value, minimum: float, strict: bool) -> float:
-    if isinstance(value, (bool, np.bool_)) or not isinstance(value, numbers.Real):
-        raise ValueError(f"RIGTree.{name} must be a real number, got {value!r}")
-    value = float(value)
-    ok = np.isfinite(value) and (value > minimum if strict else value >= minimum)
-    if not ok:
-        op = ">" if strict else ">="
-        raise ValueError(f"RIGTree.{name} must be finite and {op} {minimum}, got {value!r}")
-    return value
+from ..registry import PlannerSpec, register_planner
+from ..schema import ParamError, Params, param, rules
+from .base import Belief, Decision, Planner, params_from_args as _params
 
 
 @dataclass
@@ -239,19 +229,9 @@ def propagate_edges(start, direction, n_steps, cov, beacons, heard, model: Model
     return P[inverse], obj[inverse], feasible[inverse]
 
 
-class RIGTree(Planner):
-    """RIG-tree receding-horizon waypoint planner (SPEC "Planner 2"; Hollinger & Sukhatme 2014).
-
-    Parameters
-    ----------
-    n_samples : sampled waypoints (RIG iterations) per replan, >= 1 (the paper: up to 81).
-    r_near : near radius, km, > 0 (the paper: 4 and 10).
-    step : Steer's maximum edge length, km, >= V*T (checked when the model is known).
-    budget : path-length budget of the tree, km, > 0; nodes beyond it are closed.
-    prune_radius : co-location radius of the pruning test, km, >= 0.
-    replan_every : replan after this many decisions at the latest, >= 1.
-    objective : one of :data:`aoa_ipp.objectives.OBJECTIVES` (scored at the nodes).
-    bounds : ``(xmin, xmax, ymin, ymax)`` of the box samples are drawn in, km.
+@dataclass(frozen=True)
+class RIGParams(Params):
+    """Parameters of the RIG-tree planner (docs/MODEL.md §Planners).
 
     Defaults (the paper does not give them; V = 0.030 km/s, T = 1 s, omega_max = 0.1 rad/s,
     so the minimum turn radius is V / omega_max = 0.3 km and a U-turn takes ~31 s / ~0.94 km):
@@ -286,42 +266,58 @@ class RIGTree(Planner):
     the paper's Fig. 4, at 2-3 times the cost per replan.
     """
 
+    n_samples: int = param(81, rules.at_least(1), doc="sampled waypoints (RIG iterations) per "
+                           "replan (the paper: up to 81)")
+    r_near: float = param(10.0, rules.positive(), unit="km", doc="near radius (the paper: 4 "
+                          "and 10)")
+    step: float = param(1.0, rules.positive(), unit="km", doc="Steer's maximum edge length, "
+                        ">= V*T")
+    budget: float = param(3.0, rules.positive(), unit="km", doc="path-length budget of the "
+                          "tree; nodes beyond it are closed")
+    prune_radius: float = param(1.0, rules.non_negative(), unit="km",
+                                doc="co-location radius of the pruning test")
+    replan_every: int = param(30, rules.at_least(1), unit="steps",
+                              doc="replan after this many decisions at the latest")
+    objective: str = param("posterior", rules.one_of(*OBJECTIVES), doc="node objective")
+    bounds: tuple[float, float, float, float] | None = param(
+        None, rules.optional(rules.each(rules.finite())), unit="km",
+        doc="sampling box [xmin, xmax, ymin, ymax]; null = the scenario's box (Scenario.box)")
+
+    def check(self):
+        b = self.bounds
+        if b is not None and not (b[0] < b[1] and b[2] < b[3]):
+            raise ParamError("bounds", "must be [xmin, xmax, ymin, ymax] with xmin < xmax and "
+                             f"ymin < ymax (got {list(b)!r})")
+
+    def check_model(self, model):
+        if self.step < model.V * model.T:
+            raise ParamError("step", f"must be >= one step of flight V*T = "
+                             f"{model.V * model.T!r} km (got {self.step!r})")
+
+
+class RIGTree(Planner):
+    """RIG-tree receding-horizon waypoint planner (docs/MODEL.md §Planners; Hollinger &
+    Sukhatme 2014), with the parameters of :class:`RIGParams`.
+
+    ``RIGTree(params, bounds=...)`` or ``RIGTree(n_samples=..., ...)``; ``bounds`` (the box
+    samples are drawn in, km) defaults to ``params.bounds``, else (-10, 10, -10, 10).
+    """
+
     name = "rig"
     plan_points = 1
 
-    def __init__(self, n_samples: int = 81, r_near: float = 10.0, step: float = 1.0,
-                 budget: float = 3.0, prune_radius: float = 1.0, replan_every: int = 30,
-                 objective: str = "posterior", bounds=(-10.0, 10.0, -10.0, 10.0)):
-        self.n_samples = check_int("RIGTree", "n_samples", n_samples, 1)
-        self.r_near = _check_float("r_near", r_near, 0.0, strict=True)
-        self.step = _check_float("step", step, 0.0, strict=True)
-        self.budget = _check_float("budget", budget, 0.0, strict=True)
-        self.prune_radius = _check_float("prune_radius", prune_radius, 0.0, strict=False)
-        self.replan_every = check_int("RIGTree", "replan_every", replan_every, 1)
-        if objective not in OBJECTIVES:
-            raise ValueError(f"RIGTree.objective must be one of {OBJECTIVES}, got {objective!r}")
-        self.objective = objective
-        try:
-            b = tuple(float(v) for v in bounds)
-        except (TypeError, ValueError):
-            raise ValueError(f"RIGTree.bounds must be (xmin, xmax, ymin, ymax), got {bounds!r}") from None
-        if len(b) != 4 or not all(np.isfinite(b)) or not (b[0] < b[1] and b[2] < b[3]):
-            raise ValueError("RIGTree.bounds must be 4 finite numbers (xmin, xmax, ymin, ymax) "
-                             f"with xmin < xmax and ymin < ymax, got {bounds!r}")
-        self.bounds = b
-
-    def params(self) -> dict:
-        return {"n_samples": self.n_samples, "r_near": self.r_near, "step": self.step,
-                "budget": self.budget, "prune_radius": self.prune_radius,
-                "replan_every": self.replan_every, "objective": self.objective,
-                "bounds": list(self.bounds)}
+    def __init__(self, *args, bounds=None, **kw):
+        p = _params(RIGParams, args, kw)
+        if bounds is not None:
+            p = p.replace(bounds=tuple(bounds))
+        self.params = p
+        self.n_samples, self.r_near, self.step, self.budget = p.n_samples, p.r_near, p.step, p.budget
+        self.prune_radius, self.replan_every, self.objective = p.prune_radius, p.replan_every, p.objective
+        self.bounds = p.bounds if p.bounds is not None else (-10.0, 10.0, -10.0, 10.0)
 
     def _max_steps(self, model: ModelParams) -> int:
-        n = int(np.floor(self.step / (model.V * model.T) + 1e-9))
-        if n < 1:
-            raise ValueError(f"RIGTree.step = {self.step} km is shorter than one step of travel "
-                             f"V*T = {model.V * model.T} km")
-        return n
+        self.params.check_model(model)
+        return max(1, int(np.floor(self.step / (model.V * model.T) + 1e-9)))
 
     def init_state(self, rngs, model: ModelParams) -> RIGState:
         self._max_steps(model)
@@ -456,3 +452,16 @@ def turn_toward(mean, waypoint, model: ModelParams):
     d = waypoint - mean[:, :2]
     err = wrap(np.arctan2(d[:, 1], d[:, 0]) - mean[:, 2])
     return np.clip(err / model.T, -model.omega_max, model.omega_max)
+
+
+def _build(params: RIGParams, scenario) -> RIGTree:
+    """``bounds: null`` samples in the scenario's box (:attr:`Scenario.box`)."""
+    if params.bounds is None and scenario is not None:
+        return RIGTree(params, bounds=scenario.box)
+    return RIGTree(params)
+
+
+SPEC = register_planner(PlannerSpec(
+    name="rig", params=RIGParams, build=_build, report_keys=("r_near", "n_samples"),
+    nodes_per_decision=lambda p: p.n_samples, plan="waypoint", group_key="r_near",
+    doc="RIG-tree receding-horizon waypoint planner (Hollinger & Sukhatme 2014)"))

@@ -1,10 +1,24 @@
 """Baselines: ``straight`` (omega = 0) and ``loiter`` (constant turn at omega_max)."""
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 
 from ..model import kinematics
+from ..registry import PlannerSpec, register_planner
+from ..schema import Params
 from .base import Decision, Planner
+
+
+@dataclass(frozen=True)
+class StraightParams(Params):
+    """Flying straight has no parameters."""
+
+
+@dataclass(frozen=True)
+class LoiterParams(Params):
+    """Loitering (a constant turn at omega_max) has no parameters."""
 
 
 class ConstantTurn(Planner):
@@ -15,9 +29,10 @@ class ConstantTurn(Planner):
 
     plan_points = 1
 
-    def __init__(self, fraction: float, name: str):
+    def __init__(self, fraction: float, name: str, params: Params):
         self.fraction = float(fraction)
         self.name = name
+        self.params = params
 
     def _decide(self, state, belief, model, ukf):
         n = belief.mean.shape[0]
@@ -27,11 +42,19 @@ class ConstantTurn(Planner):
         return Decision(omega=omega, cost=cost, branch=omega[:, None], plan=nxt[:, None, :2]), state
 
 
-def Straight() -> ConstantTurn:
+def Straight(params: StraightParams | None = None) -> ConstantTurn:
     """Fly straight on: omega = 0."""
-    return ConstantTurn(0.0, "straight")
+    return ConstantTurn(0.0, "straight", params or StraightParams())
 
 
-def Loiter() -> ConstantTurn:
+def Loiter(params: LoiterParams | None = None) -> ConstantTurn:
     """Loiter in place: a constant turn at omega_max (the paper's uninformative baseline)."""
-    return ConstantTurn(1.0, "loiter")
+    return ConstantTurn(1.0, "loiter", params or LoiterParams())
+
+
+register_planner(PlannerSpec(name="straight", params=StraightParams,
+                             build=lambda params, scenario: Straight(params),
+                             plan="waypoint", doc="fly straight on (omega = 0)"))
+register_planner(PlannerSpec(name="loiter", params=LoiterParams,
+                             build=lambda params, scenario: Loiter(params),
+                             plan="waypoint", doc="constant turn at omega_max"))
