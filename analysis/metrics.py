@@ -4,7 +4,7 @@ Pure numpy, batch-first. Shapes use N runs, K + 1 time steps (k = 0 is the initi
 
 - truth, estimate ``(N, K+1, 3)``; covariance ``(N, K+1, 3, 3)``; t ``(K+1,)`` seconds.
 
-Paper metrics (SPEC "Metrics"):
+Paper metrics (docs/MODEL.md §Metrics):
 
 - errors ``e_k = x_k - xhat_k|k`` with the heading error wrapped  -> :func:`errors`;
 - actual objective ``A_k = det(cov_runs(e_k))`` (ddof = 1)         -> :func:`actual_objective`;
@@ -28,7 +28,7 @@ from scipy import stats
 
 from aoa_ipp.angles import wrap
 
-#: Default settling band: 5 % of the log10 excursion (SPEC "Metrics").
+#: Default settling band: 5 % of the log10 excursion (docs/MODEL.md §Metrics / Settling time).
 DEFAULT_BAND = 0.05
 #: Default number of bootstrap resamples and its seed (results are repeatable).
 DEFAULT_BOOTSTRAP = 1000
@@ -165,7 +165,7 @@ def window_mean(series, t, window_s: float):
 
 
 def settling_time(series, t, window_s: float, band: float = DEFAULT_BAND):
-    """Settling time of ``log10 series`` (SPEC "Metrics"): (..., K+1) -> (...) seconds.
+    """Settling time of ``log10 series`` (docs/MODEL.md §Metrics / Settling time): (..., K+1) -> (...) seconds.
 
     ``L = log10 series``, ``L_f`` = mean of ``L`` over the final window; the settling time
     is ``t[j] - t[0]`` for the first ``j`` such that ``|L_k - L_f| <= band |L_0 - L_f|`` for

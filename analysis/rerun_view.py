@@ -101,7 +101,7 @@ def state_error(truth, estimate):
 
 
 def nees(truth, estimate, covariance):
-    """Normalized estimation error squared ``e^T P^-1 e`` (SPEC "Metrics").
+    """Normalized estimation error squared ``e^T P^-1 e`` (docs/MODEL.md §Metrics / NEES).
 
     Shapes: truth, estimate (..., 3), covariance (..., 3, 3) -> (...). Rows whose
     covariance is singular or non-finite give NaN.
@@ -145,7 +145,7 @@ def model_params(run) -> ModelParams:
 def pcrlb_log10_det(run, arrays):
     """log10 det of the PCRLB ``J_k^-1`` along the run's true path, shape (K+1,).
 
-    Calls :func:`aoa_ipp.bounds.pcrlb` (Tichavsky et al. 1998 recursion, SPEC "Metrics").
+    Calls :func:`aoa_ipp.bounds.pcrlb` (Tichavsky et al. 1998 recursion, docs/MODEL.md §Metrics / PCRLB).
     Raises ImportError when that module is not available.
     """
     from aoa_ipp import bounds  # lazy: written by another part of the project

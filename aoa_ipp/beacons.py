@@ -1,4 +1,4 @@
-"""Beacons (SPEC "Scenarios"): stationary, random-waypoint mobile, and loss schedules.
+"""Beacons (docs/MODEL.md §Scenarios): stationary, random-waypoint mobile, and loss schedules.
 
 A beacon model produces, for one run, positions and velocities at every step:
 ``positions (K+1, B, 2)`` km and ``velocities (K+1, B, 2)`` km/s, where the velocity at

@@ -1,6 +1,6 @@
 """Posterior Cramer-Rao lower bound (Tichavsky, Muravchik, Nehorai 1998) for the AOA model.
 
-The bound is evaluated along given true trajectories (SPEC "Metrics", beyond the paper):
+The bound is evaluated along given true trajectories (docs/MODEL.md §Metrics / PCRLB, beyond the paper):
 
     J_0     = P0^-1                                   (step 0 is the prior, no measurement)
     J_{k+1} = (Q + F_k J_k^-1 F_k^T)^-1 + J_z(x_{k+1})

@@ -14,7 +14,7 @@ from .angles import wrap
 
 @dataclass(frozen=True)
 class ModelParams:
-    """Immutable parameters of the vehicle and the AOA sensor (SPEC "Model").
+    """Immutable parameters of the vehicle and the AOA sensor (docs/MODEL.md §Model).
 
     Defaults are the paper's scenario 1: V = 30 m/s, omega_max = 0.1 rad/s, T = 1 s.
     """

@@ -5,7 +5,7 @@ All take covariances (..., 3, 3) and return (...); smaller is better.
 - ``trace``: A-optimality (beyond the paper).
 - ``logdet``: log det, the Gaussian entropy up to constants (beyond the paper).
 Which covariance is scored (posterior or predicted) is the planner's choice
-(SPEC "Objective").
+(docs/MODEL.md §Objective).
 """
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""The closed loop for a batch of Monte Carlo runs (SPEC "Scenarios", "Randomness").
+"""The closed loop for a batch of Monte Carlo runs (docs/MODEL.md §Scenarios, §Randomness).
 
 Per step k = 0..K: the planner decides from the belief at k; for k < K the true vehicle
 moves by Eq. 1 plus process noise, the filter predicts with the same turn rate, the

@@ -244,7 +244,7 @@ def covariance_update(mean, cov, heard, beacons, model: ModelParams, ukf: UKFPar
                       points=None, check: bool = True):
     """Covariance part of the UKF update, ``P - K S K^T``, needing no measurement value.
 
-    This is what the planners evaluate at candidate waypoints (SPEC "Objective"): R is
+    This is what the planners evaluate at candidate waypoints (docs/MODEL.md §Objective): R is
     evaluated at ``mean``. ``points`` are the propagated sigma points from
     :func:`predict`, used only when ``ukf.redraw`` is False. Returns (..., 3, 3).
     """

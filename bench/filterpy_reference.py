@@ -2,7 +2,7 @@
 
 Used only by the benchmark (and as a cross-check): a plain recursion over the look-ahead
 tree, one filterpy ``UnscentedKalmanFilter`` predict + update per node, the update fed the
-predicted measurement so that only the covariance changes (SPEC "Objective").
+predicted measurement so that only the covariance changes (docs/MODEL.md §Objective).
 """
 from __future__ import annotations
 

@@ -5,7 +5,7 @@ The YAML tree lives in ``conf/`` (:func:`conf_dir`): ``config.yaml`` composes th
 :func:`register_configs`, and ``experiment/`` files reproduce one table or figure each.
 
 - :func:`resolve` turns a composed config into the plain dict that is stored with every
-  run (SPEC's resolved-config shape) and checks every rule of the science: types, unknown
+  run and checks every rule of the science: types, unknown
   keys, ranges, consistency between keys. A violation raises :class:`ConfigError`, whose
   ``str()`` is one line ``"<key>: <rule>"``.
 - :func:`precheck` does what ``aoa-run`` will do with a command line — compose, expand the
@@ -68,8 +68,7 @@ class Progress(Enum):
 
 
 # ---------------------------------------------------------------------------------------
-# Schemas. Scenario defaults are the paper's common parameters (SPEC scenario 1); units km,
-# s, rad.
+# Schemas. Scenario defaults are scenario 1's (docs/MODEL.md §Scenarios / s1); units km, s, rad.
 
 
 

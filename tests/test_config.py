@@ -1,6 +1,6 @@
 """Composition of every config and experiment file, sweep expansion, builders, config_hash.
 
-Oracles: SPEC.md's parameters transcribed here by hand (not read from conf/), one full
+Oracles: docs/MODEL.md §Scenarios transcribed here by hand (not read from conf/), one full
 ``hydra.compose`` per cell (against precheck's compose-once-per-group shortcut), and the
 constructors of the aoa_ipp objects.
 """
@@ -29,7 +29,7 @@ from pipeline import config as C
 
 CONF = Path(C.conf_dir())
 
-# --- SPEC.md "Scenarios", transcribed ------------------------------------------------------
+# --- docs/MODEL.md §Scenarios, transcribed -----------------------------------------------
 COMMON = dict(T=1.0, V=0.030, omega_max=0.1, d_min=0.1, P0=[2.25, 2.25, 0.0076])
 S1 = dict(COMMON, duration=500.0, q=[1e-4] * 3, sigma2=6.8e-6, sigma2_min=3.04e-4,
           x0=[0.0, 0.0, math.pi], window_s=200.0,
@@ -225,7 +225,7 @@ def test_experiment_expands_to_its_cells(name):
         scenario = SCENARIOS[c["scenario"]["name"]]
         if name not in ("ci_s4", "ci_s4_lsla"):
             assert_subset(scenario, c["scenario"])
-        # LSLA l=3, m=3, branch=all and RIG r_near=10, 81 waypoints unless swept (SPEC)
+        # LSLA 3x3 branch=all, RIG r_near=10 with 81 samples unless swept (docs/MODEL.md §Scenarios)
         p = c["planner"]
         if p["name"] == "lsla" and "planner.l" not in paths:
             assert (p["l"], p["m"], p["branch"], p["objective"]) == (3, 3, "all", "posterior")

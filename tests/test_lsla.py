@@ -1,4 +1,4 @@
-"""LSLA planner (SPEC "Planner 1") against a plain per-node recursive oracle."""
+"""LSLA planner (docs/MODEL.md §Planners / LSLA) against a plain per-node recursive oracle."""
 from __future__ import annotations
 
 import itertools

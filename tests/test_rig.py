@@ -1,4 +1,4 @@
-"""RIG-tree planner (SPEC "Planner 2"): tree invariants, pruning, waypoint, turn, batching."""
+"""RIG-tree planner (docs/MODEL.md §Planners / RIG-tree): tree invariants, pruning, waypoint, turn, batching."""
 from __future__ import annotations
 
 import numpy as np

@@ -4,11 +4,11 @@ At every step the tree of depth ``l`` is expanded from the filter's belief: each
 ``m`` children with turn rates ``np.linspace(-omega_max, omega_max, m)`` (the Eq. 1 reading;
 the arc offset ``T omega / 2`` of Eq. 17 is applied inside :func:`aoa_ipp.model.kinematics`).
 A node is evaluated from its parent's belief by a UKF prediction with the child's turn rate
-followed by the covariance-only update with R at the predicted mean (SPEC "Objective"),
+followed by the covariance-only update with R at the predicted mean (docs/MODEL.md §Objective),
 using the beacons the vehicle hears now. The node's mean stays at the prediction and its
 covariance is the updated one; its children propagate from that.
 
-Node objective (Eq. 11 and the options of SPEC "Objective"): ``det`` of the updated
+Node objective (Eq. 11 and the options of docs/MODEL.md §Objective): ``det`` of the updated
 covariance (``posterior``), ``det`` of the predicted covariance (``predicted``), or trace /
 log det of the updated covariance. Branch cost: the sum of the node objectives along the
 branch (``branch="all"``) or the leaf's objective (``branch="leaf"``). The proximity
@@ -43,7 +43,7 @@ BACKENDS = ("auto", "numba", "numpy")
 
 
 class LSLA(Planner):
-    """l-step look-ahead planner (SPEC "Planner 1"), memoryless (``state`` is passed through).
+    """l-step look-ahead planner (docs/MODEL.md §Planners / LSLA), memoryless (``state`` is passed through).
 
     Parameters
     ----------

@@ -2,7 +2,7 @@
 
 Hollinger & Sukhatme, "Sampling-based robotic information gathering algorithms", IJRR 2014,
 Algorithm 1 (RIG-tree), adapted as a receding-horizon waypoint selector with the same
-objective and UKF as LSLA (SPEC "Planner 2"):
+objective and UKF as LSLA (docs/MODEL.md §Planners / RIG-tree):
 
 1. Root = the filter's current estimate and covariance. For ``n_samples`` iterations: draw
    ``x_samp`` uniformly in the box; ``x_feasible`` = Steer(nearest open node, x_samp, step);
@@ -240,7 +240,7 @@ def propagate_edges(start, direction, n_steps, cov, beacons, heard, model: Model
 
 
 class RIGTree(Planner):
-    """RIG-tree receding-horizon waypoint planner (SPEC "Planner 2"; Hollinger & Sukhatme 2014).
+    """RIG-tree receding-horizon waypoint planner (docs/MODEL.md §Planners / RIG-tree; Hollinger & Sukhatme 2014).
 
     Parameters
     ----------
@@ -448,7 +448,7 @@ class RIGTree(Planner):
 
 
 def turn_toward(mean, waypoint, model: ModelParams):
-    """Turn rate toward the waypoint, saturated at omega_max (SPEC "Planner 2", step 3).
+    """Turn rate toward the waypoint, saturated at omega_max (docs/MODEL.md §Planners / RIG-tree, step 3).
 
     ``omega = clip(wrap(atan2(wy - y, wx - x) - phi) / T, -omega_max, omega_max)``;
     mean (N, 3), waypoint (N, 2) -> (N,).

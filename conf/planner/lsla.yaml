@@ -1,4 +1,4 @@
-# Planner 1: l-step look-ahead over the turn rate (SPEC "Planner 1").
+# Planner 1: l-step look-ahead over the turn rate (docs/MODEL.md §Planners / LSLA).
 # l: depth, m: children per node (turn rates evenly spaced over [-omega_max, omega_max]).
 # objective: posterior (default) | predicted (Eq. 11 literally) | trace | logdet
 # branch: all (sum of node objectives along the branch) | leaf (leaf objective only)

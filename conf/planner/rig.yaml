@@ -1,4 +1,4 @@
-# Planner 2: RIG-tree baseline (Hollinger & Sukhatme 2014), receding horizon (SPEC "Planner 2").
+# Planner 2: RIG-tree baseline (Hollinger & Sukhatme 2014), receding horizon (docs/MODEL.md §Planners / RIG-tree).
 # step, budget, prune_radius, replan_every are not given by the paper; the defaults and their
 # reasons are in aoa_ipp/planners/rig.py (RIGTree's docstring). Units km.
 # bounds: [xmin, xmax, ymin, ymax] sampling box; null = the scenario's box (Scenario.box).

@@ -1,0 +1,160 @@
+"""The documentation is self-contained: no file points outside the repository, and every
+citation of a section of docs/MODEL.md names a heading that exists there.
+
+A citation is the section sign followed by a heading of that file: a section (``## X``), a
+subsection by its path (``X / Y``) or a subsection by its name alone (``Y``), as the file's
+first lines say. Checked: every section sign on a line that mentions the file's name, and
+every section sign inside the file itself.
+"""
+from __future__ import annotations
+
+import re
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+MODEL = ROOT / "docs" / "MODEL.md"
+#: where the repository's own text lives (generated results and the venv are not scanned)
+SCANNED_DIRS = ("aoa_ipp", "pipeline", "analysis", "conf", "docs", "bench", "tests", "baselines",
+                "examples")
+SCANNED_FILES = ("README.md", "Makefile", "pyproject.toml")
+TEXT_SUFFIXES = {".py", ".md", ".yaml", ".yml", ".toml", ".txt", ".json", ".cfg", ".ini", ".csv",
+                 ".proto", ".sh"}
+SKIPPED_PARTS = {"__pycache__", ".pytest_cache", ".hypothesis"}
+SECTION_SIGN = "\u00a7"
+
+#: The two documents the project started from lived outside the repository; the names are
+#: assembled here so that this file does not match its own patterns.
+_SPEC, _DESIGN = "SP" + "EC", "DES" + "IGN"
+OUTSIDE = [re.compile(p) for p in (re.escape(_SPEC + ".md"), re.escape(_DESIGN + ".md"),
+                                   re.escape(".." + "/shared"), r"\b" + _SPEC + r"\b")]
+
+#: The top-level sections the code and the other documents rely on, in order.
+SECTIONS = ["Units", "Model", "Estimator", "Objective", "Planners", "Scenarios", "Randomness",
+            "Metrics", "Choices the paper leaves open"]
+
+
+def repository_text_files():
+    files = [ROOT / name for name in SCANNED_FILES if (ROOT / name).is_file()]
+    for d in SCANNED_DIRS:
+        for path in sorted((ROOT / d).rglob("*")):
+            if (path.is_file() and path.suffix in TEXT_SUFFIXES
+                    and not SKIPPED_PARTS & set(path.relative_to(ROOT).parts)):
+                files.append(path)
+    return files
+
+
+def read(path: Path) -> str:
+    return path.read_text(encoding="utf-8", errors="replace")
+
+
+def headings(text: str):
+    """[(level, title, parent section title)] of the ``##`` and ``###`` headings."""
+    out, section = [], None
+    in_code = False
+    for line in text.splitlines():
+        if line.startswith("```"):
+            in_code = not in_code
+        if in_code:
+            continue
+        m = re.match(r"(#{2,3}) (.+?)\s*$", line)
+        if m:
+            level, title = len(m.group(1)), m.group(2)
+            if level == 2:
+                section = title
+            out.append((level, title, section))
+    return out
+
+
+def citable(text: str) -> set[str]:
+    """Every name a citation may use: sections, ``Section / Subsection`` and subsection names."""
+    names = set()
+    for level, title, section in headings(text):
+        names.add(title)
+        if level == 3:
+            names.add(f"{section} / {title}")
+    return names
+
+
+def resolve(rest: str, names: set[str]) -> str | None:
+    """The heading a citation starting with ``rest`` (the text after the sign) names, or None.
+
+    The longest name that ``rest`` starts with and that ends at a word boundary; a citation
+    that goes on with `` / `` after a section names a subsection, which must then exist.
+    """
+    best = None
+    for name in names:
+        if rest.startswith(name):
+            after = rest[len(name):len(name) + 1]
+            if after and (after.isalnum() or after in "-_"):
+                continue
+            if best is None or len(name) > len(best):
+                best = name
+    if best is None or rest[len(best):].startswith(" / "):
+        return None
+    return best
+
+
+def citations(path: Path):
+    """[(line number, text after the section sign)] of the citations in ``path``."""
+    out = []
+    for i, line in enumerate(read(path).splitlines(), 1):
+        if path == MODEL or "MODEL.md" in line:
+            out += [(i, line[m.end():]) for m in re.finditer(SECTION_SIGN, line)]
+    return out
+
+
+def github_anchor(title: str) -> str:
+    """The anchor GitHub gives a markdown heading."""
+    return re.sub(r"[^\w\- ]", "", title.lower()).replace(" ", "-")
+
+
+def test_model_has_the_agreed_sections_and_unique_names():
+    hs = headings(read(MODEL))
+    assert [title for level, title, _ in hs if level == 2] == SECTIONS
+    titles = [title for _, title, _ in hs]
+    assert len(titles) == len(set(titles)), "heading names must be unique (cited by name alone)"
+    for name in ("Estimator / Particle filter", "Estimator / Gaussian-sum UKF",
+                 "Planners / Tree search", "Planners / Cross-entropy method"):
+        assert name in citable(read(MODEL))
+
+
+def test_resolve_rejects_what_is_not_a_heading():
+    names = citable(read(MODEL))
+    assert resolve("Estimator / Sigma points).", names) == "Estimator / Sigma points"
+    assert resolve("Sigma points, and more", names) == "Sigma points"
+    assert resolve("Metrics", names) == "Metrics"
+    assert resolve("Estimators", names) is None
+    assert resolve("Estimator / Sigma pints", names) is None
+    assert resolve("Heading", names) is None
+
+
+def test_no_file_refers_outside_the_repository():
+    files = repository_text_files()
+    assert MODEL in files and ROOT / "README.md" in files
+    found = [f"{path.relative_to(ROOT)}:{i}: {line.strip()}"
+             for path in files
+             for i, line in enumerate(read(path).splitlines(), 1)
+             if any(p.search(line) for p in OUTSIDE)]
+    assert not found, "\n".join(found)
+
+
+def test_every_citation_names_an_existing_heading():
+    names = citable(read(MODEL))
+    cited, bad = 0, []
+    for path in repository_text_files():
+        for i, rest in citations(path):
+            cited += 1
+            if resolve(rest, names) is None:
+                bad.append(f"{path.relative_to(ROOT)}:{i}: {SECTION_SIGN}{rest}")
+    assert cited > 20  # the science modules cite it; a scan that finds nothing is broken
+    assert not bad, "citations of headings docs/MODEL.md does not have:\n" + "\n".join(bad)
+
+
+@pytest.mark.parametrize("path", [ROOT / "README.md", *sorted((ROOT / "docs").glob("*.md"))],
+                         ids=lambda p: p.name)
+def test_links_to_model_sections_resolve(path):
+    anchors = {github_anchor(title) for _, title, _ in headings(read(MODEL))}
+    links = re.findall(r"\]\((?:docs/)?MODEL\.md#([^)]+)\)", read(path))
+    assert all(a in anchors for a in links), [a for a in links if a not in anchors]
