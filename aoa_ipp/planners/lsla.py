@@ -4,11 +4,11 @@ At every step the tree of depth ``l`` is expanded from the filter's belief: each
 ``m`` children with turn rates ``np.linspace(-omega_max, omega_max, m)`` (the Eq. 1 reading;
 the arc offset ``T omega / 2`` of Eq. 17 is applied inside :func:`aoa_ipp.model.kinematics`).
 A node is evaluated from its parent's belief by a UKF prediction with the child's turn rate
-followed by the covariance-only update with R at the predicted mean (SPEC "Objective"),
+followed by the covariance-only update with R at the predicted mean (docs/MODEL.md §Objective),
 using the beacons the vehicle hears now. The node's mean stays at the prediction and its
 covariance is the updated one; its children propagate from that.
 
-Node objective (Eq. 11 and the options of SPEC "Objective"): ``det`` of the updated
+Node objective (Eq. 11 and the options of docs/MODEL.md §Objective): ``det`` of the updated
 covariance (``posterior``), ``det`` of the predicted covariance (``predicted``), or trace /
 log det of the updated covariance. Branch cost: the sum of the node objectives along the
 branch (``branch="all"``) or the leaf's objective (``branch="leaf"``). The proximity
@@ -47,7 +47,7 @@ BACKENDS = ("auto", "numba", "numpy")
 
 @dataclass(frozen=True)
 class LSLAParams(Params):
-    """Parameters of the l-step look-ahead (docs/MODEL.md §Planners)."""
+    """Parameters of the l-step look-ahead (docs/MODEL.md §Planners / LSLA)."""
 
     l: int = param(3, rules.at_least(1), unit="levels", doc="look-ahead depth")  # noqa: E741
     m: int = param(3, rules.at_least(2), doc="children per node: turn rates evenly spaced "
@@ -63,7 +63,7 @@ class LSLAParams(Params):
 
 
 class LSLA(Planner):
-    """l-step look-ahead planner (docs/MODEL.md §Planners), memoryless (``state`` is passed
+    """l-step look-ahead planner (docs/MODEL.md §Planners / LSLA), memoryless (``state`` is passed
     through).
 
     ``LSLA(params)`` or ``LSLA(l, m, ...)`` with the fields of :class:`LSLAParams`.

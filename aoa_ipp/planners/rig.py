@@ -2,7 +2,7 @@
 
 Hollinger & Sukhatme, "Sampling-based robotic information gathering algorithms", IJRR 2014,
 Algorithm 1 (RIG-tree), adapted as a receding-horizon waypoint selector with the same
-objective and UKF as LSLA (SPEC "Planner 2"):
+objective and UKF as LSLA (docs/MODEL.md §Planners / RIG-tree):
 
 1. Root = the filter's current estimate and covariance. For ``n_samples`` iterations: draw
    ``x_samp`` uniformly in the box; ``x_feasible`` = Steer(nearest open node, x_samp, step);
@@ -231,7 +231,7 @@ def propagate_edges(start, direction, n_steps, cov, beacons, heard, model: Model
 
 @dataclass(frozen=True)
 class RIGParams(Params):
-    """Parameters of the RIG-tree planner (docs/MODEL.md §Planners).
+    """Parameters of the RIG-tree planner (docs/MODEL.md §Planners / RIG-tree).
 
     Defaults (the paper does not give them; V = 0.030 km/s, T = 1 s, omega_max = 0.1 rad/s,
     so the minimum turn radius is V / omega_max = 0.3 km and a U-turn takes ~31 s / ~0.94 km):
@@ -296,7 +296,7 @@ class RIGParams(Params):
 
 
 class RIGTree(Planner):
-    """RIG-tree receding-horizon waypoint planner (docs/MODEL.md §Planners; Hollinger &
+    """RIG-tree receding-horizon waypoint planner (docs/MODEL.md §Planners / RIG-tree; Hollinger &
     Sukhatme 2014), with the parameters of :class:`RIGParams`.
 
     ``RIGTree(params, bounds=...)`` or ``RIGTree(n_samples=..., ...)``; ``bounds`` (the box
@@ -444,7 +444,7 @@ class RIGTree(Planner):
 
 
 def turn_toward(mean, waypoint, model: ModelParams):
-    """Turn rate toward the waypoint, saturated at omega_max (SPEC "Planner 2", step 3).
+    """Turn rate toward the waypoint, saturated at omega_max (docs/MODEL.md §Planners / RIG-tree, step 3).
 
     ``omega = clip(wrap(atan2(wy - y, wx - x) - phi) / T, -omega_max, omega_max)``;
     mean (N, 3), waypoint (N, 2) -> (N,).
