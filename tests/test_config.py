@@ -1,6 +1,6 @@
 """Composition of every config and experiment file, sweep expansion, builders, config_hash.
 
-Oracles: SPEC.md's parameters transcribed here by hand (not read from conf/), one full
+Oracles: docs/MODEL.md §Scenarios transcribed here by hand (not read from conf/), one full
 ``hydra.compose`` per cell (against precheck's compose-once-per-group shortcut), and the
 constructors of the aoa_ipp objects.
 """
@@ -29,7 +29,7 @@ from pipeline import config as C
 
 CONF = Path(C.conf_dir())
 
-# --- SPEC.md "Scenarios", transcribed ------------------------------------------------------
+# --- docs/MODEL.md §Scenarios, transcribed -----------------------------------------------
 COMMON = dict(T=1.0, V=0.030, omega_max=0.1, d_min=0.1, P0=[2.25, 2.25, 0.0076])
 S1 = dict(COMMON, duration=500.0, q=[1e-4] * 3, sigma2=6.8e-6, sigma2_min=3.04e-4,
           x0=[0.0, 0.0, math.pi], window_s=200.0,
@@ -127,19 +127,13 @@ def test_planner_and_estimator_defaults_are_specs(hydra_conf):
     assert composed([])["estimator"] == dict(alpha=1.0, beta=2.0, kappa=0.0, redraw=True)
 
 
-def test_rig_defaults_mirror_the_planner(hydra_conf):
-    """conf/planner/rig.yaml and RIGConfig carry RIGTree's own defaults (except bounds)."""
-    signature = inspect.signature(RIGTree.__init__).parameters
-    rig = composed(["planner=rig"])["planner"]
-    for name in ("n_samples", "r_near", "step", "budget", "prune_radius", "replan_every",
-                 "objective"):
-        assert rig[name] == signature[name].default, name
-        assert getattr(C.RIGConfig, name) == signature[name].default or \
-            getattr(C.RIGConfig, name).name == signature[name].default, name
-    signature = inspect.signature(LSLA.__init__).parameters
-    lsla = composed(["planner=lsla"])["planner"]
-    for name in ("l", "m", "objective", "branch", "predict_beacons"):
-        assert lsla[name] == signature[name].default, name
+def test_planner_defaults_are_the_science_defaults(hydra_conf):
+    """The composed planner configs carry the defaults of the planners' parameter classes."""
+    from aoa_ipp.planners.lsla import LSLAParams
+    from aoa_ipp.planners.rig import RIGParams
+
+    assert composed(["planner=rig"])["planner"] == {"name": "rig", **RIGParams().to_dict()}
+    assert composed(["planner=lsla"])["planner"] == {"name": "lsla", **LSLAParams().to_dict()}
 
 
 def test_runner_defaults(hydra_conf):
@@ -225,7 +219,7 @@ def test_experiment_expands_to_its_cells(name):
         scenario = SCENARIOS[c["scenario"]["name"]]
         if name not in ("ci_s4", "ci_s4_lsla"):
             assert_subset(scenario, c["scenario"])
-        # LSLA l=3, m=3, branch=all and RIG r_near=10, 81 waypoints unless swept (SPEC)
+        # LSLA 3x3 branch=all, RIG r_near=10 with 81 samples unless swept (docs/MODEL.md §Scenarios)
         p = c["planner"]
         if p["name"] == "lsla" and "planner.l" not in paths:
             assert (p["l"], p["m"], p["branch"], p["objective"]) == (3, 3, "all", "posterior")
