@@ -343,5 +343,5 @@ def test_bad_parameters(kwargs):
 def test_params_round_trip():
     p = TreeSearch(depth=7, hold=3, beam=5)
     assert p.plan_points == 7 and p.name == "tree"
-    q = TreeSearch(TreeParams(**p.params()))
-    assert q.params() == p.params()
+    q = TreeSearch(TreeParams.from_dict(p.params.to_dict()))
+    assert q.params == p.params

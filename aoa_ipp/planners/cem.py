@@ -20,59 +20,49 @@ decision depends only on its own belief and stream: bit-identical under any batc
 """
 from __future__ import annotations
 
-import math
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass
 
 import numpy as np
 
 from ..model import ModelParams
 from ..objectives import OBJECTIVES
+from ..registry import PlannerSpec, register_planner
+from ..schema import ParamError, Params, param, rules
 from ..ukf import UKFParams
-from .base import Belief, Decision, Planner
+from .base import Belief, Decision, Planner, params_from_args
 from .belief_search import BranchCost, beacons_at, expand, feasible, kernel_constants, steer_away
 from .lsla import BRANCH_MODES, node_objective
-from .tree import _check
 
 #: turn rates the steer-away fallback chooses from (LSLA's default m)
 STEER_AWAY_RATES = 3
 
 
 @dataclass(frozen=True)
-class CEMParams:
+class CEMParams(Params):
     """Parameters of the cross-entropy planner (module docstring; docs/MODEL.md §Planners)."""
 
-    horizon: int = 10
-    hold: int = 2
-    samples: int = 48
-    elites: int = 6
-    iterations: int = 4
-    init_std: float = 0.5
-    min_std: float = 0.05
-    objective: str = "posterior"
-    branch: str = "all"
-    discount: float = 1.0
-    terminal_weight: float = 0.0
-    predict_beacons: bool = False
+    horizon: int = param(10, rules.at_least(1), unit="levels", doc="turn rates per plan")
+    hold: int = param(2, rules.at_least(1), unit="steps", doc="filter steps each is held")
+    samples: int = param(48, rules.at_least(2), doc="sequences drawn per round")
+    elites: int = param(6, rules.at_least(1), doc="best samples the distribution is refit to")
+    iterations: int = param(4, rules.at_least(1), doc="rounds per decision")
+    init_std: float = param(0.5, rules.non_negative(), unit="omega_max",
+                            doc="standard deviation of the first round")
+    min_std: float = param(0.05, rules.non_negative(), unit="omega_max",
+                           doc="floor of the refit standard deviation")
+    objective: str = param("posterior", rules.one_of(*OBJECTIVES), doc="node objective (as LSLA)")
+    branch: str = param("all", rules.one_of(*BRANCH_MODES),
+                        doc="branch cost: (discounted) sum over the nodes (all) or the leaf's")
+    discount: float = param(1.0, rules.greater_than(0), rules.at_most(1),
+                            doc="weight discount**(s-1) of the node at filter step s")
+    terminal_weight: float = param(0.0, rules.non_negative(),
+                                   doc="weight of log det P of the plan's last node")
+    predict_beacons: bool = param(False, doc="move mobile beacons on at their current "
+                                  "velocity during the look-ahead (as LSLA)")
 
-    def __post_init__(self):
-        for key, low in (("horizon", 1), ("hold", 1), ("samples", 2), ("elites", 1), ("iterations", 1)):
-            v = getattr(self, key)
-            _check(isinstance(v, int) and not isinstance(v, bool) and v >= low, key,
-                   f"must be an integer >= {low}", v)
-        _check(self.elites <= self.samples, "elites", f"must be <= samples = {self.samples}", self.elites)
-        for key in ("init_std", "min_std", "terminal_weight"):
-            v = getattr(self, key)
-            _check(isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
-                   and v >= 0, key, "must be finite and >= 0", v)
-            object.__setattr__(self, key, float(v))
-        v = self.discount
-        _check(isinstance(v, (int, float)) and not isinstance(v, bool) and 0 < v <= 1,
-               "discount", "must be in (0, 1]", v)
-        object.__setattr__(self, "discount", float(v))
-        _check(isinstance(self.predict_beacons, bool), "predict_beacons", "must be a bool",
-               self.predict_beacons)
-        _check(self.objective in OBJECTIVES, "objective", f"must be one of {OBJECTIVES}", self.objective)
-        _check(self.branch in BRANCH_MODES, "branch", f"must be one of {BRANCH_MODES}", self.branch)
+    def check(self) -> None:
+        if self.elites > self.samples:
+            raise ParamError("elites", f"must be <= samples = {self.samples} (got {self.elites})")
 
 
 @dataclass
@@ -89,16 +79,12 @@ class CEM(Planner):
 
     name = "cem"
 
-    def __init__(self, params: CEMParams | None = None, **overrides):
-        if params is not None and overrides:
-            raise ValueError("CEM takes a CEMParams or keyword parameters, not both")
-        self.p = params if params is not None else CEMParams(**overrides)
+    def __init__(self, *args, **kw):
+        """``CEM(params)`` or ``CEM(horizon=..., ...)`` (fields of :class:`CEMParams`)."""
+        self.params = self.p = params_from_args(CEMParams, args, kw)
         self.plan_points = self.p.horizon
         self.cost_rule = BranchCost(self.p.objective, self.p.branch, self.p.discount,
                                     self.p.terminal_weight)
-
-    def params(self) -> dict:
-        return asdict(self.p)
 
     def __repr__(self) -> str:
         return f"CEM({self.p!r})"
@@ -201,3 +187,11 @@ class CEM(Planner):
     def _decide(self, state, belief: Belief, model: ModelParams, ukf: UKFParams):
         decision, state, _, _ = self.search(state, belief, model, ukf)
         return decision, state
+
+
+SPEC = register_planner(PlannerSpec(
+    name="cem", params=CEMParams, build=lambda params, scenario: CEM(params),
+    report_keys=("horizon", "hold", "samples", "iterations", "objective"),
+    nodes_per_decision=lambda p: float(p.iterations * p.samples * p.horizon * p.hold),
+    plan="branch", group_key="hold",
+    doc="receding-horizon cross-entropy optimisation of turn-rate sequences"))

@@ -54,6 +54,8 @@ def node_objective(level, objective: str) -> np.ndarray:
     if value is None:  # logdet
         value = np.log(np.where(level["pd_upd"], level["det_upd"], 1.0))
     return np.where(level["pd_upd"], value, np.inf)
+
+
 BACKENDS = ("auto", "numba", "numpy")
 
 

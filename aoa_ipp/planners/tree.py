@@ -33,65 +33,53 @@ depth, 2)`` its level-end positions, ``cost`` the chosen branch's cost.
 """
 from __future__ import annotations
 
-import math
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass
 
 import numpy as np
 
 from ..model import ModelParams
 from ..objectives import OBJECTIVES
+from ..registry import PlannerSpec, register_planner
+from ..schema import Params, param, rules
 from ..ukf import UKFParams
-from .base import Belief, Decision, Planner
+from .base import Belief, Decision, Planner, params_from_args
 from .belief_search import BranchCost, beacons_at, expand, feasible, kernel_constants, steer_away
 from .lsla import BRANCH_MODES, node_objective
 from .lsla_kernel import _chol3, _njit, _wrap
 
 
-def _check(cond: bool, key: str, rule: str, value) -> None:
-    if not cond:
-        raise ValueError(f"{key}: {rule} (got {value!r})")
-
-
 @dataclass(frozen=True)
-class TreeParams:
+class TreeParams(Params):
     """Parameters of the pruned tree search (module docstring; docs/MODEL.md §Planners).
 
-    Defaults: a 10 s horizon (5 levels of 2 s) with 3 turn rates and a beam of 27 per depth,
-    under 20 ms per decision on one core (bench/bench.py --only deep).
+    Defaults: see docs/MODEL.md §Planners (tree search) for why; under 20 ms per decision on
+    one core (``python bench/bench.py --only deep``).
     """
 
-    depth: int = 5
-    hold: int = 2
-    m: int = 3
-    beam: int = 27
-    dominance: bool = False
-    prune_radius: float = 0.03
-    prune_heading: float = 0.05
-    prune_tol: float = 0.05
-    objective: str = "posterior"
-    branch: str = "all"
-    discount: float = 1.0
-    terminal_weight: float = 0.0
-    predict_beacons: bool = False
-
-    def __post_init__(self):
-        for key, low in (("depth", 1), ("hold", 1), ("m", 2), ("beam", 0)):
-            v = getattr(self, key)
-            _check(isinstance(v, int) and not isinstance(v, bool) and v >= low, key,
-                   f"must be an integer >= {low}", v)
-        for key in ("dominance", "predict_beacons"):
-            _check(isinstance(getattr(self, key), bool), key, "must be a bool", getattr(self, key))
-        for key in ("prune_radius", "prune_heading", "prune_tol", "terminal_weight"):
-            v = getattr(self, key)
-            _check(isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
-                   and v >= 0, key, "must be finite and >= 0", v)
-            object.__setattr__(self, key, float(v))
-        v = self.discount
-        _check(isinstance(v, (int, float)) and not isinstance(v, bool) and 0 < v <= 1,
-               "discount", "must be in (0, 1]", v)
-        object.__setattr__(self, "discount", float(v))
-        _check(self.objective in OBJECTIVES, "objective", f"must be one of {OBJECTIVES}", self.objective)
-        _check(self.branch in BRANCH_MODES, "branch", f"must be one of {BRANCH_MODES}", self.branch)
+    depth: int = param(5, rules.at_least(1), unit="levels", doc="tree depth")
+    hold: int = param(2, rules.at_least(1), unit="steps",
+                      doc="filter steps per level (the level's turn rate is held)")
+    m: int = param(3, rules.at_least(2), doc="children per node: turn rates evenly spaced "
+                   "over [-omega_max, omega_max]")
+    beam: int = param(27, rules.at_least(0), doc="partial branches kept per depth (0 = all)")
+    dominance: bool = param(False, doc="drop nodes dominated by a nearby kept node "
+                            "(reduced value iteration)")
+    prune_radius: float = param(0.03, rules.non_negative(), unit="km",
+                                doc="dominance: how near in position")
+    prune_heading: float = param(0.05, rules.non_negative(), unit="rad",
+                                 doc="dominance: how near in heading")
+    prune_tol: float = param(0.05, rules.non_negative(),
+                             doc="dominance: P_j < (1 + prune_tol) P_i in the Loewner order")
+    objective: str = param("posterior", rules.one_of(*OBJECTIVES),
+                           doc="node objective (as LSLA)")
+    branch: str = param("all", rules.one_of(*BRANCH_MODES),
+                        doc="branch cost: (discounted) sum over the nodes (all) or the leaf's")
+    discount: float = param(1.0, rules.greater_than(0), rules.at_most(1),
+                            doc="weight discount**(s-1) of the node at filter step s")
+    terminal_weight: float = param(0.0, rules.non_negative(),
+                                   doc="weight of log det P of the branch's last node")
+    predict_beacons: bool = param(False, doc="move mobile beacons on at their current "
+                                  "velocity during the look-ahead (as LSLA)")
 
 
 @_njit
@@ -140,16 +128,12 @@ class TreeSearch(Planner):
 
     name = "tree"
 
-    def __init__(self, params: TreeParams | None = None, **overrides):
-        self.p = params if params is not None else TreeParams(**overrides)
-        if params is not None and overrides:
-            raise ValueError("TreeSearch takes a TreeParams or keyword parameters, not both")
+    def __init__(self, *args, **kw):
+        """``TreeSearch(params)`` or ``TreeSearch(depth=..., ...)`` (fields of :class:`TreeParams`)."""
+        self.params = self.p = params_from_args(TreeParams, args, kw)
         self.plan_points = self.p.depth
         self.cost_rule = BranchCost(self.p.objective, self.p.branch, self.p.discount,
                                     self.p.terminal_weight)
-
-    def params(self) -> dict:
-        return asdict(self.p)
 
     def __repr__(self) -> str:
         return f"TreeSearch({self.p!r})"
@@ -252,3 +236,20 @@ class TreeSearch(Planner):
 
     def _decide(self, state, belief: Belief, model: ModelParams, ukf: UKFParams):
         return self.search(belief, model, ukf)[0], state
+
+
+def nodes_per_decision(p: TreeParams) -> float:
+    """Filter-step node evaluations of one decision when no node is infeasible (an upper
+    bound): each level expands min(beam, m**(j-1)) parents into m children for hold steps."""
+    parents, total = 1, 0
+    for _ in range(p.depth):
+        total += parents * p.m * p.hold
+        parents = parents * p.m if not p.beam else min(p.beam, parents * p.m)
+    return float(total)
+
+
+SPEC = register_planner(PlannerSpec(
+    name="tree", params=TreeParams, build=lambda params, scenario: TreeSearch(params),
+    report_keys=("depth", "hold", "m", "beam", "dominance", "objective"),
+    nodes_per_decision=nodes_per_decision, plan="branch", group_key="hold",
+    doc="deep look-ahead by pruned tree search over beliefs"))
