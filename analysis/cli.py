@@ -241,6 +241,10 @@ def _fail(msg: str, code: int = 2) -> int:
 
 
 def main(argv=None) -> int:
+    argv = sys.argv[1:] if argv is None else list(argv)
+    if argv[:1] == ["compare"]:  # aoa-analyze compare A B (analysis/compare.py)
+        from .compare import main as compare_main
+        return compare_main(argv[1:])
     args = build_parser().parse_args(argv)
     root = Path(args.path)
     if not root.exists():
