@@ -9,6 +9,8 @@ reported with each median.
     python bench/bench.py                 # everything, the sweep with 100 runs
     python bench/bench.py --sweep-runs 10 # a smaller sweep
     python bench/bench.py --skip-sweep    # decision timings only (a few minutes)
+    python bench/bench.py --only deep     # only the deep planners (tree, cem), merged into
+                                          # the existing bench.json
 """
 from __future__ import annotations
 
@@ -146,6 +148,43 @@ def bench_rig(beliefs, samples=(9, 27, 45, 81), radii=(4.0, 10.0), seeds=5):
     return rows
 
 
+def bench_deep(beliefs, n_beliefs=20, repeats=5):
+    """Deep planners at their defaults (and LSLA l=3 m=3 beside them, the same process and
+    load): one vehicle, each of ``n_beliefs`` mid-run beliefs decided ``repeats`` times after
+    a warm-up; median and p95 over all those decisions, nodes = filter-step node evaluations
+    per decision (mean)."""
+    from aoa_ipp.registry import planners
+
+    rows = []
+    for name in ("lsla", "tree", "cem"):
+        spec = planners.get(name)
+        params = spec.params()
+        planner = spec.build(params, None)
+        times, nodes = [], []
+        for i in range(n_beliefs):
+            b1 = one(beliefs, i)
+            state = planner.init_state([np.random.default_rng(i)], MODEL)
+            planner.decide(state, b1, MODEL, UKF)  # warm-up (compilation, caches)
+            for _ in range(repeats):
+                t0 = time.perf_counter()
+                if name == "lsla":
+                    planner.decide(state, b1, MODEL, UKF)
+                    nodes.append(spec.nodes(params))
+                elif name == "tree":
+                    nodes.append(planner.search(b1, MODEL, UKF)[1])
+                else:
+                    _, state, n, _ = planner.search(state, b1, MODEL, UKF)
+                    nodes.append(n)
+                times.append(time.perf_counter() - t0)
+        med, p95 = np.percentile(times, [50, 95])
+        rows.append({"planner": name, "params": params.to_dict(), "median_s": float(med),
+                     "p95_s": float(p95), "decisions": len(times),
+                     "nodes_per_decision": float(np.mean(nodes))})
+        print(f"  {name}: median {1e3 * med:.2f} ms, p95 {1e3 * p95:.2f} ms, "
+              f"{np.mean(nodes):.0f} nodes per decision", flush=True)
+    return rows
+
+
 def decision_time_figure(lsla_rows, rig_rows, path: Path):
     import matplotlib
 
@@ -252,6 +291,8 @@ def main(argv=None):
     ap.add_argument("--sweep-runs", type=int, default=100)
     ap.add_argument("--skip-sweep", action="store_true")
     ap.add_argument("--workdir", type=Path, default=None, help="where the sweep is written (default: a temp dir)")
+    ap.add_argument("--only", choices=("deep",), default=None,
+                    help="run only this section and merge it into the existing bench.json")
     args = ap.parse_args(argv)
     args.out.mkdir(parents=True, exist_ok=True)
     import numba
@@ -261,6 +302,16 @@ def main(argv=None):
               "started": time.strftime("%Y-%m-%dT%H:%M:%S%z")}
     print("bench: preparing mid-run beliefs (scenario 1, LSLA 3x3, 250 s, 100 runs)", flush=True)
     beliefs = realistic_beliefs(100)
+    if args.only == "deep":
+        path = args.out / "bench.json"
+        result = json.loads(path.read_text()) if path.is_file() else result
+        print("bench: deep planners (tree, cem) at their defaults, one vehicle", flush=True)
+        result["deep"] = {"machine": result.get("machine"), "load_average": os.getloadavg(),
+                          "measured": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
+                          "rows": bench_deep(beliefs)}
+        path.write_text(json.dumps(result, indent=2))
+        print(f"bench: wrote {path} (section deep)")
+        return
     print("bench: LSLA single-vehicle decision latency", flush=True)
     result["lsla_latency"] = bench_lsla_latency(beliefs)
     print("bench: node-by-node filterpy 2.0.0 vs ours", flush=True)

@@ -41,6 +41,13 @@ def markdown(result: dict) -> str:
         peak = max(sw["peak_rss_run_bytes"], sw["peak_rss_analysis_bytes"]) / 2**30
         lines.append(f"| peak memory (RSS of all processes) | <= 2 GiB | {peak:.2f} GiB | "
                      f"{'met' if peak <= 2 else 'missed'} |")
+    for r in (result.get("deep") or {}).get("rows", []):
+        if r["planner"] == "lsla":
+            continue
+        lines.append(f"| {r['planner']} decision at its defaults, one vehicle (median, p95; "
+                     f"{r['nodes_per_decision']:.0f} node evaluations) | <= 20 ms | "
+                     f"{_ms(r['median_s'])}, {_ms(r['p95_s'])} | "
+                     f"{'met' if r['p95_s'] <= 20e-3 else 'missed'} |")
     rig = result.get("rig", [])
     if rig:
         lines.append("")
