@@ -41,11 +41,11 @@ STEER_AWAY_RATES = 3
 class CEMParams(Params):
     """Parameters of the cross-entropy planner (module docstring; docs/MODEL.md §Planners)."""
 
-    horizon: int = param(10, rules.at_least(1), unit="levels", doc="turn rates per plan")
+    horizon: int = param(8, rules.at_least(1), unit="levels", doc="turn rates per plan")
     hold: int = param(2, rules.at_least(1), unit="steps", doc="filter steps each is held")
-    samples: int = param(48, rules.at_least(2), doc="sequences drawn per round")
-    elites: int = param(6, rules.at_least(1), doc="best samples the distribution is refit to")
-    iterations: int = param(4, rules.at_least(1), doc="rounds per decision")
+    samples: int = param(24, rules.at_least(2), doc="sequences drawn per round")
+    elites: int = param(4, rules.at_least(1), doc="best samples the distribution is refit to")
+    iterations: int = param(3, rules.at_least(1), doc="rounds per decision")
     init_std: float = param(0.5, rules.non_negative(), unit="omega_max",
                             doc="standard deviation of the first round")
     min_std: float = param(0.05, rules.non_negative(), unit="omega_max",

@@ -52,11 +52,11 @@ from .lsla_kernel import _chol3, _njit, _wrap
 class TreeParams(Params):
     """Parameters of the pruned tree search (module docstring; docs/MODEL.md §Planners).
 
-    Defaults: see docs/MODEL.md §Planners (tree search) for why; under 20 ms per decision on
-    one core (``python bench/bench.py --only deep``).
+    Defaults (docs/MODEL.md §Tree search): a 20 s horizon, 10 levels of 2 s, 3 turn rates, a
+    beam of 27; under 20 ms per decision on one core (``python bench/bench.py --only deep``).
     """
 
-    depth: int = param(5, rules.at_least(1), unit="levels", doc="tree depth")
+    depth: int = param(10, rules.at_least(1), unit="levels", doc="tree depth")
     hold: int = param(2, rules.at_least(1), unit="steps",
                       doc="filter steps per level (the level's turn rate is held)")
     m: int = param(3, rules.at_least(2), doc="children per node: turn rates evenly spaced "

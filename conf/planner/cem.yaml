@@ -9,11 +9,11 @@ defaults:
   - _self_
 
 name: cem
-horizon: 10
+horizon: 8
 hold: 2
-samples: 48
-elites: 6
-iterations: 4
+samples: 24
+elites: 4
+iterations: 3
 init_std: 0.5
 min_std: 0.05
 objective: posterior

@@ -10,7 +10,7 @@ defaults:
   - _self_
 
 name: tree
-depth: 5
+depth: 10
 hold: 2
 m: 3
 beam: 27
