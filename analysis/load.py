@@ -200,7 +200,7 @@ def load_cell(path) -> Cell:
     cell_science = _science(config) if config else None
     cell_hash = (meta or {}).get("config_hash")
     try:
-        from pipeline.config import config_hash as hash_of
+        from pipeline.build import config_hash as hash_of
     except ImportError:  # the pipeline's config module is optional for analysis
         hash_of = None
     complete = []

@@ -95,8 +95,8 @@ MAX_STEPS = 1_000_000
 class LossEvent(Params):
     """Beacon ``beacon`` (0-based) is no longer heard from ``time`` s on."""
 
-    beacon: int = param(0, doc="index of the beacon")
-    time: float = param(0.0, rules.finite(), unit="s", doc="time from which it is unheard")
+    beacon: int = param(doc="index of the beacon")
+    time: float = param(doc="time from which it is unheard", unit="s")
 
 
 def _beacons_from(value):

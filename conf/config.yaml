@@ -1,6 +1,8 @@
-# aoa-run's primary config. Schemas (types, enums, defaults) are the dataclasses of
-# pipeline/config.py, registered in Hydra's ConfigStore as `aoa_schema` and
-# `schema/planner/<name>`; every value is validated by pipeline.config.resolve before a run.
+# aoa-run's primary config. The schemas (types, defaults) are derived from the science's
+# parameter classes by pipeline/schema.py and registered in Hydra's ConfigStore: `aoa_schema`,
+# and one option per registered planner (`planner=lsla|rig|straight|loiter|<plugin>`) and
+# estimator (`estimator=ukf|...`), so those groups need no YAML. Every value is validated by
+# pipeline.schema.resolve before a run.
 #
 #   aoa-run scenario=s2 planner=rig runs=20 out=results/try
 #   aoa-run -m experiment=table2_3 out=results/table2_3
@@ -16,13 +18,9 @@ defaults:
   - override hydra/job_logging: none
   - override hydra/hydra_logging: none
 
-runs: 100
-seed: 0
-# the output directory: a single run's cell directory, or a sweep's root (cells in
-# <out>/<override_dirname>, e.g. results/table2_3/planner.l=1,planner.m=3); experiment
-# files set it to results/<experiment>
-out: results/single
-experiment: null
+# `out` (default results/single) is a single run's cell directory, or a sweep's root (cells in
+# <out>/<override_dirname>, e.g. results/table2_3/planner.l=1,planner.m=3); experiment files
+# set it to results/<experiment>. `runs`, `seed`, `out`: pipeline/schema.py JobParams.
 
 hydra:
   run:

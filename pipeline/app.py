@@ -5,7 +5,7 @@
     aoa-run -m experiment=table2_3 planner.l=1,2,3,4 planner.m=3,4,5,6,7
     aoa-run runner=dask runner.address=tcp://127.0.0.1:8786 ...
 
-:func:`main` first validates every cell of the run or sweep (:func:`pipeline.config.precheck`),
+:func:`main` first validates every cell of the run or sweep (:func:`pipeline.precheck.precheck`),
 so a bad value fails before anything runs or any file is written: one line
 ``aoa-run: error: <key>: <rule>`` on stderr, exit status 2 (set ``HYDRA_FULL_ERROR=1`` for
 the traceback). It then hands the command line to the ``hydra.main`` task, which runs one
@@ -45,7 +45,7 @@ def task(cfg: DictConfig):
     """The Hydra task: run (or resume) one cell in the job's output directory."""
     from hydra.core.hydra_config import HydraConfig
 
-    from pipeline.config import ConfigError, resolve
+    from pipeline.schema import ConfigError, resolve
     from pipeline.runner import CellConflict, RunnerError, Session, run_cell
 
     hc = HydraConfig.get()
@@ -79,7 +79,8 @@ def main(argv: list[str] | None = None) -> int:
 
     import hydra
 
-    from pipeline.config import ConfigError, conf_dir, precheck, register_configs
+    from pipeline.schema import ConfigError, conf_dir, register_configs
+    from pipeline.precheck import precheck
     from pipeline.runner import FAULT_ENV, Session, check_runner, parse_faults
 
     argv = list(sys.argv[1:] if argv is None else argv)

@@ -205,7 +205,7 @@ def run_batch(config: dict, cell_dir: str, runs: list[int]) -> list[tuple[int, d
     is retried run by run, so only the runs that raise on their own are marked failed (the
     per-run seed streams make a run's result the same alone or in a batch).
     """
-    from pipeline.config import build_planner, build_scenario, build_ukf
+    from pipeline.build import build_estimator, build_planner, build_scenario
     from pipeline.logs import write_run
 
     runs = [int(r) for r in runs]
@@ -220,7 +220,7 @@ def run_batch(config: dict, cell_dir: str, runs: list[int]) -> list[tuple[int, d
     seed = int(config["seed"])
     scenario = build_scenario(config)
     planner = build_planner(config)
-    ukf = build_ukf(config)
+    ukf = build_estimator(config)
 
     # (list of runs, Trajectory or None, error) per simulate() call
     parts: list[tuple[list[int], Any, str | None]] = []
@@ -297,7 +297,7 @@ def read_cell_json(cell_dir: Path) -> dict | None:
 
 def _run_file_ok(path: Path, run: int, config_hash: str) -> bool:
     """True for an intact, complete ``ok`` log of run ``run`` of the config ``config_hash``."""
-    from pipeline.config import config_hash as _hash
+    from pipeline.build import config_hash as _hash
     from pipeline.logs import LogError, read_run
 
     try:
@@ -555,16 +555,15 @@ class _ExecutorHandle:
 
 
 def check_runner(runner: dict) -> None:
-    """Raise ValueError (``"runner.<key>: <rule>"``) for runner settings no executor accepts.
+    """Raise ValueError (``"runner.<key>: <rule>"``) for runner settings no executor accepts
+    (the rules of :class:`pipeline.schema.RunnerParams`)."""
+    from aoa_ipp.schema import ParamError
+    from pipeline.schema import RunnerParams
 
-    The schema checks types and ranges; this adds what depends on ``kind``.
-    """
-    kind = runner.get("kind", "local")
-    if kind not in ("local", "dask"):
-        raise ValueError(f"runner.kind: must be local or dask (got {kind!r})")
-    if kind == "dask" and not runner.get("address"):
-        raise ValueError("runner.address: required for runner=dask (the scheduler's address, "
-                         "e.g. runner.address=tcp://HOST:8786)")
+    try:
+        RunnerParams.from_dict(runner)
+    except ParamError as err:
+        raise ValueError(str(err.within("runner"))) from None
 
 
 def _executor_key(runner: dict) -> tuple:
@@ -665,14 +664,14 @@ def run_cell(config: dict, cell_dir: str | os.PathLike, *, session: Session | No
              label: str = "", overrides: list[str] | None = None) -> CellResult:
     """Run (or resume) the cell of the resolved ``config`` in ``cell_dir``.
 
-    ``config`` is the plain dict of :func:`pipeline.config.resolve` (keys scenario, planner,
+    ``config`` is the plain dict of :func:`pipeline.schema.resolve` (keys scenario, planner,
     estimator, runner, runs, seed, ...); ``overrides`` (the Hydra task overrides, if any) are
     recorded in cell.json. Raises :class:`CellConflict` for a directory of another config,
     ValueError for a bad runner setting or fault spec, :class:`RunnerError` when the
     executor cannot start — all before any file is written; never raises for a failed run
     (it is recorded). Prints the cell summary line to stdout at the end.
     """
-    from pipeline.config import config_hash as _hash
+    from pipeline.build import config_hash as _hash
 
     own_session = session is None
     session = session or Session()

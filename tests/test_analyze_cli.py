@@ -76,7 +76,7 @@ def make_cell(d: Path, runs=14, K=300, l=1, m=3, seed=0):
             "runs_status": {str(r): {"status": "ok", "file": run_file_name(r), "error": None}
                             for r in range(runs)}}
     try:
-        from pipeline.config import config_hash
+        from pipeline.build import config_hash
         meta["config_hash"] = config_hash(cfg)
     except ImportError:
         pass

@@ -1,7 +1,7 @@
 """Every bad input becomes one ConfigError naming the key, before anything runs or is written.
 
-Cases go through :func:`pipeline.config.precheck` (the path ``aoa-run`` takes) and
-:func:`pipeline.config.resolve`; a handful also go through the real console script
+Cases go through :func:`pipeline.precheck.precheck` (the path ``aoa-run`` takes) and
+:func:`pipeline.schema.resolve`; a handful also go through the real console script
 ``aoa-run`` as subprocesses.
 """
 from __future__ import annotations
@@ -15,7 +15,8 @@ from pathlib import Path
 
 import pytest
 
-from pipeline import config as C
+from pipeline import precheck as P
+from pipeline import schema as S
 
 REPO = Path(__file__).resolve().parent.parent
 AOA_RUN = Path(sys.executable).parent / "aoa-run"
@@ -82,13 +83,13 @@ CASES = [
     (["scenario=s4", "scenario.beacons.positions=[[0,0],[2,2],[0,0]]"],
      "scenario.beacons.positions[2]", "duplicates beacon 0"),
     (["scenario=s4", "scenario.beacons.positions=[[0,0],[1],[2,2]]"],
-     "scenario.beacons.positions[1]", "must be [x, y]"),
+     "scenario.beacons.positions[1]", "must have 2 entries"),
     (["scenario=s4", "scenario.beacons.count=4"], "scenario.beacons.count",
-     "must equal the number of positions (3)"),
+     "is not a parameter of stationary beacons"),
     (["scenario=s4", "scenario.beacons.positions=null"], "scenario.beacons.positions",
      "stationary beacons need positions"),
     (["scenario.beacons.positions=[[0,0],[1,1],[2,2]]"], "scenario.beacons.positions",
-     "must be null for random_waypoint"),
+     "is not a parameter of random_waypoint beacons"),
     (["scenario.beacons.count=0"], "scenario.beacons.count", "must be >= 1"),
     (["scenario.beacons.area=0"], "scenario.beacons.area", "must be > 0"),
     (["scenario=s3b", "scenario.beacons.count=1"], "scenario.loss[1].beacon",
@@ -125,8 +126,8 @@ CASES = [
 
 @pytest.mark.parametrize("argv,key,rule", CASES, ids=[" ".join(c[0]) for c in CASES])
 def test_precheck_names_the_key(argv, key, rule):
-    with pytest.raises(C.ConfigError) as info:
-        C.precheck(argv)
+    with pytest.raises(S.ConfigError) as info:
+        P.precheck(argv)
     err = info.value
     assert err.key == key, str(err)
     assert rule in err.rule, str(err)
@@ -135,13 +136,13 @@ def test_precheck_names_the_key(argv, key, rule):
 
 
 def test_bad_sweep_cell_is_reported_with_its_overrides():
-    with pytest.raises(C.ConfigError) as info:
-        C.precheck(["-m", "experiment=table2_3", "planner.m=3,4,1"])
+    with pytest.raises(S.ConfigError) as info:
+        P.precheck(["-m", "experiment=table2_3", "planner.m=3,4,1"])
     assert "planner.m=1" in info.value.overrides and "planner.l=1" in info.value.overrides
 
 
 def test_config_error_format_and_pickling():
-    err = C.ConfigError("planner.l", "must be >= 1\n(got 0)")
+    err = S.ConfigError("planner.l", "must be >= 1\n(got 0)")
     assert str(err) == "planner.l: must be >= 1 (got 0)"
     back = pickle.loads(pickle.dumps(err))
     assert (back.key, back.rule, str(back)) == (err.key, err.rule, str(err))
@@ -151,7 +152,7 @@ def test_config_error_format_and_pickling():
 
 @pytest.fixture(scope="module")
 def good():
-    return C.precheck([])[0]
+    return P.precheck([])[0]
 
 
 def edited(config, path, value):
@@ -180,22 +181,22 @@ def edited(config, path, value):
     ("scenario.P0", [1.0, 1.0, 0.0], "scenario.P0[2]", "positive definite"),
 ])
 def test_resolve_plain_data(good, path, value, key, rule):
-    with pytest.raises(C.ConfigError) as info:
-        C.resolve(edited(good, path, value))
+    with pytest.raises(S.ConfigError) as info:
+        S.resolve(edited(good, path, value))
     assert info.value.key == key and rule in info.value.rule, str(info.value)
 
 
 def test_resolve_fills_defaults_of_missing_keys(good):
     """A stored config without a key that has a schema default resolves with the default."""
-    assert C.resolve(edited(good, "runner.progress", KeyError)) == good
+    assert S.resolve(edited(good, "runner.progress", KeyError)) == good
 
 
 def test_target_in_a_config_file_is_rejected(tmp_path):
     """A planner file from --config-dir naming code to import is refused, not instantiated."""
     (tmp_path / "planner").mkdir()
     (tmp_path / "planner" / "evil.yaml").write_text("name: lsla\n_target_: os.system\n")
-    with pytest.raises(C.ConfigError) as info:
-        C.precheck(["--config-dir", str(tmp_path), "planner=evil"])
+    with pytest.raises(S.ConfigError) as info:
+        P.precheck(["--config-dir", str(tmp_path), "planner=evil"])
     assert info.value.key == "planner._target_"
 
 

@@ -25,15 +25,17 @@ from aoa_ipp.planners.rig import RIGTree
 from aoa_ipp.planners.simple import ConstantTurn
 from aoa_ipp.simulate import Scenario
 from aoa_ipp.ukf import UKFParams
-from pipeline import config as C
+from pipeline import build as B
+from pipeline import precheck as P
+from pipeline import schema as S
 
-CONF = Path(C.conf_dir())
+CONF = Path(S.conf_dir())
 
 # --- docs/MODEL.md §Scenarios, transcribed -----------------------------------------------
 COMMON = dict(T=1.0, V=0.030, omega_max=0.1, d_min=0.1, P0=[2.25, 2.25, 0.0076])
 S1 = dict(COMMON, duration=500.0, q=[1e-4] * 3, sigma2=6.8e-6, sigma2_min=3.04e-4,
           x0=[0.0, 0.0, math.pi], window_s=200.0,
-          beacons=dict(kind="random_waypoint", count=3, area=20.0, speed=0.050, positions=None),
+          beacons=dict(kind="random_waypoint", count=3, area=20.0, speed=0.050),
           loss=[])
 S2 = dict(S1, beacons=dict(S1["beacons"], area=10.0))
 S3A = dict(S2, loss=[dict(beacon=0, time=200.0)])
@@ -42,7 +44,7 @@ S4_BEACONS = [[2.200, -3.084], [1.374, 3.006], [-4.750, 4.552]]
 S5_BEACONS = [[0.220, -0.308], [0.137, 0.301], [-0.475, 0.455]]
 S4 = dict(COMMON, duration=2000.0, q=[1e-5] * 3, sigma2=6.8e-7, sigma2_min=7.615e-5,
           x0=[0.0, -30.0, math.pi], window_s=500.0,
-          beacons=dict(kind="stationary", count=3, positions=S4_BEACONS), loss=[])
+          beacons=dict(kind="stationary", positions=S4_BEACONS), loss=[])
 S5 = dict(S4, beacons=dict(S4["beacons"], positions=S5_BEACONS))
 SCENARIOS = {"s1": S1, "s2": S2, "s3a": S3A, "s3b": S3B, "s4": S4, "s5": S5}
 PLANNERS = ("lsla", "rig", "straight", "loiter")
@@ -51,7 +53,7 @@ PLANNERS = ("lsla", "rig", "straight", "loiter")
 @pytest.fixture(scope="module")
 def hydra_conf():
     """Hydra initialised on conf/ (the public compose API), restored afterwards."""
-    C.register_configs()
+    S.register_configs()
     with initialize_config_dir(config_dir=str(CONF), version_base="1.3"):
         yield
 
@@ -61,7 +63,7 @@ def composed(overrides, hydra_config=False):
     if hydra_config:
         return cfg
     HydraConfig.instance().set_config(cfg)
-    return C.resolve(cfg)
+    return S.resolve(cfg)
 
 
 def assert_subset(expected: dict, actual: dict, path=""):
@@ -82,15 +84,16 @@ def assert_subset(expected: dict, actual: dict, path=""):
 
 def test_conf_dir_is_absolute_and_holds_the_tree():
     assert CONF.is_absolute() and (CONF / "config.yaml").is_file()
-    for group, names in [("scenario", SCENARIOS), ("planner", PLANNERS), ("estimator", ["ukf"]),
-                         ("runner", ["local", "dask"])]:
+    for group, names in [("scenario", SCENARIOS), ("runner", ["local", "dask"])]:
         for name in names:
             assert (CONF / group / f"{name}.yaml").is_file(), f"{group}/{name}.yaml"
+    # planner and estimator options come from the registries, not from YAML files
+    assert not (CONF / "planner").exists() and not (CONF / "estimator").exists()
 
 
 def test_register_configs_is_idempotent(hydra_conf):
-    C.register_configs()
-    C.register_configs()
+    S.register_configs()
+    S.register_configs()
     assert composed([])["planner"]["name"] == "lsla"
 
 
@@ -113,7 +116,7 @@ def test_types_are_normalized(hydra_conf):
     assert config["scenario"]["duration"] == 600.0 and type(config["scenario"]["duration"]) is float
     assert config["scenario"]["beacons"]["positions"] == [[0.0, 1.0], [2.0, 3.0], [4.0, 5.0]]
     assert all(type(v) is float for p in config["scenario"]["beacons"]["positions"] for v in p)
-    assert config["scenario"]["beacons"]["kind"] == "stationary"  # enum -> its name
+    assert config["scenario"]["beacons"]["kind"] == "stationary"
 
 
 def test_planner_and_estimator_defaults_are_specs(hydra_conf):
@@ -124,7 +127,8 @@ def test_planner_and_estimator_defaults_are_specs(hydra_conf):
     assert rig["objective"] == "posterior"
     assert composed(["planner=straight"])["planner"] == {"name": "straight"}
     assert composed(["planner=loiter"])["planner"] == {"name": "loiter"}
-    assert composed([])["estimator"] == dict(alpha=1.0, beta=2.0, kappa=0.0, redraw=True)
+    assert composed([])["estimator"] == dict(name="ukf", alpha=1.0, beta=2.0, kappa=0.0,
+                                             redraw=True)
 
 
 def test_planner_defaults_are_the_science_defaults(hydra_conf):
@@ -164,7 +168,7 @@ def test_hydra_section(hydra_conf):
 # --- experiments ----------------------------------------------------------------------------
 
 def cells_of(name):
-    return C.precheck(["-m", f"experiment={name}"])
+    return P.precheck(["-m", f"experiment={name}"])
 
 
 def keyed(cells, *paths):
@@ -257,23 +261,23 @@ def test_precheck_equals_one_full_compose_per_cell(hydra_conf):
 
 def test_command_line_and_sweeper_params_combine_like_hydra():
     # a command-line value replaces the experiment's sweep over the same key
-    assert keyed(C.precheck(["-m", "experiment=table2_3", "planner.m=3"]), "planner.l", "planner.m") \
+    assert keyed(P.precheck(["-m", "experiment=table2_3", "planner.m=3"]), "planner.l", "planner.m") \
         == [(1, 3), (2, 3), (3, 3), (4, 3)]
     # command-line sweeps multiply; ranges and choice() expand like Hydra's basic sweeper
-    cells = C.precheck(["--multirun", "experiment=table2_3", "seed=range(2)"])
+    cells = P.precheck(["--multirun", "experiment=table2_3", "seed=range(2)"])
     assert len(cells) == 40 and {c["seed"] for c in cells} == {0, 1}
-    assert keyed(C.precheck(["-m", "planner.l=range(1,3)", "planner.m=choice(3,5)"]),
+    assert keyed(P.precheck(["-m", "planner.l=range(1,3)", "planner.m=choice(3,5)"]),
                  "planner.l", "planner.m") == [(1, 3), (1, 5), (2, 3), (2, 5)]
     # a single run ignores the experiment's sweep (Hydra does too): the base cell
-    (single,) = C.precheck(["experiment=table2_3", "runs=7"])
+    (single,) = P.precheck(["experiment=table2_3", "runs=7"])
     assert (single["planner"]["l"], single["planner"]["m"], single["runs"]) == (3, 3, 7)
     # hydra.mode=MULTIRUN in the config counts like -m
-    assert len(C.precheck(["experiment=fig6", "hydra.mode=MULTIRUN"])) == 2
+    assert len(P.precheck(["experiment=fig6", "hydra.mode=MULTIRUN"])) == 2
 
 
 def test_precheck_restores_hydra_state(hydra_conf):
     before = composed([], hydra_config=True)
-    C.precheck(["-m", "experiment=fig6"])
+    P.precheck(["-m", "experiment=fig6"])
     after = composed([], hydra_config=True)  # GlobalHydra still the fixture's
     assert before.hydra.job.name == after.hydra.job.name
 
@@ -281,8 +285,8 @@ def test_precheck_restores_hydra_state(hydra_conf):
 # --- builders ---------------------------------------------------------------------------
 
 def test_build_scenario_stationary():
-    (c,) = C.precheck(["scenario=s5", "planner=rig"])
-    sc = C.build_scenario(c)
+    (c,) = P.precheck(["scenario=s5", "planner=rig"])
+    sc = B.build_scenario(c)
     assert isinstance(sc, Scenario) and sc.name == "s5"
     assert sc.beacons == StationaryBeacons(positions=tuple(map(tuple, S5_BEACONS)))
     assert sc.model == ModelParams(V=0.030, T=1.0, omega_max=0.1, q=(1e-5,) * 3, sigma2=6.8e-7,
@@ -293,8 +297,8 @@ def test_build_scenario_stationary():
 
 
 def test_build_scenario_mobile_with_loss():
-    (c,) = C.precheck(["scenario=s3b"])
-    sc = C.build_scenario(c)
+    (c,) = P.precheck(["scenario=s3b"])
+    sc = B.build_scenario(c)
     assert sc.beacons == RandomWaypointBeacons(count=3, area=10.0, speed=0.050)
     assert sc.loss == ((0, 200.0), (1, 200.0))
     assert sc.model == ModelParams()  # scenario 1's model is ModelParams' default
@@ -302,55 +306,55 @@ def test_build_scenario_mobile_with_loss():
 
 
 def test_build_planner_and_ukf():
-    (c,) = C.precheck(["planner.l=2", "planner.m=5", "planner.branch=leaf",
+    (c,) = P.precheck(["planner.l=2", "planner.m=5", "planner.branch=leaf",
                        "planner.objective=trace", "estimator.redraw=false", "estimator.alpha=0.5"])
-    p = C.build_planner(c)
+    p = B.build_planner(c)
     assert isinstance(p, LSLA) and (p.l, p.m, p.branch, p.objective, p.predict_beacons) == \
         (2, 5, "leaf", "trace", False)
-    assert C.build_ukf(c) == UKFParams(alpha=0.5, beta=2.0, kappa=0.0, redraw=False)
+    assert B.build_estimator(c) == UKFParams(alpha=0.5, beta=2.0, kappa=0.0, redraw=False)
 
-    (c,) = C.precheck(["scenario=s4", "planner=rig", "planner.n_samples=9", "planner.r_near=4"])
-    sc = C.build_scenario(c)
-    rig = C.build_planner(c)
+    (c,) = P.precheck(["scenario=s4", "planner=rig", "planner.n_samples=9", "planner.r_near=4"])
+    sc = B.build_scenario(c)
+    rig = B.build_planner(c)
     assert isinstance(rig, RIGTree) and rig.n_samples == 9 and rig.r_near == 4.0
     assert rig.bounds == sc.box  # bounds: null -> the scenario's box
-    (c,) = C.precheck(["planner=rig", "planner.bounds=[-1,2,-3,4]"])
-    assert C.build_planner(c).bounds == (-1.0, 2.0, -3.0, 4.0)
+    (c,) = P.precheck(["planner=rig", "planner.bounds=[-1,2,-3,4]"])
+    assert B.build_planner(c).bounds == (-1.0, 2.0, -3.0, 4.0)
     for name, fraction in (("straight", 0.0), ("loiter", 1.0)):
-        p = C.build_planner(C.precheck([f"planner={name}"])[0])
+        p = B.build_planner(P.precheck([f"planner={name}"])[0])
         assert isinstance(p, ConstantTurn) and (p.name, p.fraction) == (name, fraction)
 
 
 # --- config_hash ------------------------------------------------------------------------
 
 def test_config_hash_stable_and_insensitive_to_bookkeeping():
-    (base,) = C.precheck([])
-    h = C.config_hash(base)
+    (base,) = P.precheck([])
+    h = B.config_hash(base)
     assert len(h) == 64 and int(h, 16) >= 0
-    assert C.config_hash(C.precheck([])[0]) == h
-    (other,) = C.precheck(["runs=5", "runner=dask", "runner.workers=1", "runner.batch_size=3",
+    assert B.config_hash(P.precheck([])[0]) == h
+    (other,) = P.precheck(["runs=5", "runner=dask", "runner.address=tcp://127.0.0.1:8786", "runner.workers=1", "runner.batch_size=3",
                            "runner.progress=none", "out=/tmp/elsewhere"])
-    assert C.config_hash(other) == h
-    (exp,) = C.precheck(["experiment=table2_3"])  # same values, another experiment label
-    assert exp["experiment"] == "table2_3" and C.config_hash(exp) == h
+    assert B.config_hash(other) == h
+    (exp,) = P.precheck(["experiment=table2_3"])  # same values, another experiment label
+    assert exp["experiment"] == "table2_3" and B.config_hash(exp) == h
     # the JSON round trip of cell.json, integral floats written as ints, and key order
-    assert C.config_hash(json.loads(json.dumps(base))) == h
+    assert B.config_hash(json.loads(json.dumps(base))) == h
     reordered = {k: base[k] for k in reversed(list(base))}
     reordered["scenario"] = {k: base["scenario"][k] for k in reversed(list(base["scenario"]))}
     reordered["scenario"]["duration"] = 500
-    assert C.config_hash(reordered) == h
+    assert B.config_hash(reordered) == h
 
 
 @pytest.mark.parametrize("override", ["seed=1", "planner.l=2", "scenario.sigma2=6.9e-6",
                                       "estimator.alpha=0.9", "estimator.redraw=false",
                                       "scenario=s2", "planner=rig", "scenario.name=other"])
 def test_config_hash_sensitive_to_results(override):
-    assert C.config_hash(C.precheck([override])[0]) != C.config_hash(C.precheck([])[0])
+    assert B.config_hash(P.precheck([override])[0]) != B.config_hash(P.precheck([])[0])
 
 
 def test_resolve_accepts_a_stored_config():
     """A cell.json config (plain JSON data) resolves to itself."""
-    (c,) = C.precheck(["scenario=s3a", "planner=rig"])
+    (c,) = P.precheck(["scenario=s3a", "planner=rig"])
     stored = json.loads(json.dumps(c))
-    assert C.resolve(stored) == c
-    assert C.resolve(copy.deepcopy(stored)) == c
+    assert S.resolve(stored) == c
+    assert S.resolve(copy.deepcopy(stored)) == c

@@ -23,7 +23,7 @@ import numpy as np
 from aoa_ipp.angles import wrap
 import pytest
 
-from pipeline.config import config_hash
+from pipeline.build import config_hash
 from pipeline.logs import METADATA_KEYS, Step, read_run, step_messages_equal
 from pipeline.runner import CELL_FORMAT, FAULT_ENV, run_file_name
 

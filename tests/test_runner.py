@@ -1,6 +1,6 @@
 """The Monte Carlo runner in-process: batching, cell records, resume, failures, progress.
 
-Everything here runs the real pipeline (pipeline.config builders, aoa_ipp.simulate, MCAP
+Everything here runs the real pipeline (pipeline.build builders, aoa_ipp.simulate, MCAP
 logs) on a real spawn process pool; the oracles are direct simulate() calls, file
 identities (inode, mtime) and the records' own invariants. Tiny cells (scenario s1, 20 s).
 """
@@ -15,7 +15,8 @@ import numpy as np
 import pytest
 
 from aoa_ipp.simulate import simulate
-from pipeline.config import build_planner, build_scenario, build_ukf, config_hash, resolve
+from pipeline.build import build_estimator, build_planner, build_scenario, config_hash
+from pipeline.schema import resolve
 from pipeline.logs import TIMING_FIELDS, read_run, step_messages_equal
 from pipeline.runner import (CELL_FORMAT, FAULT_ENV, MP_START_METHOD, CellConflict, Progress,
                              Session, batches, check_runner, parse_faults, plan_cell, run_cell,
@@ -133,7 +134,7 @@ def test_cell_holds_what_simulate_computes_and_a_complete_record(tmp_path, sessi
                                                                       for r in range(5)]
 
     # oracle: the science called directly, one run at a time (the runner batched by 2)
-    scenario, planner, ukf = build_scenario(cfg), build_planner(cfg), build_ukf(cfg)
+    scenario, planner, ukf = build_scenario(cfg), build_planner(cfg), build_estimator(cfg)
     for r in range(5):
         log = read_run(cell / run_file_name(r))
         assert (log.run_index, log.seed, log.status, log.damage) == (r, 0, "ok", None)
@@ -225,7 +226,7 @@ def test_filter_faults_are_recorded_with_their_logs(tmp_path, session):
     # beta = -5 makes the central covariance weight negative: the filter covariance of
     # some runs stops being positive definite within a few steps (simulate reports it)
     cfg = make_config(tmp_path, runs=4, planner={"name": "straight"}, estimator={"beta": -5.0})
-    direct = simulate(build_scenario(cfg), build_planner(cfg), build_ukf(cfg), 0, range(4))
+    direct = simulate(build_scenario(cfg), build_planner(cfg), build_estimator(cfg), 0, range(4))
     bad = [r for r in range(4) if direct.error[r] is not None]
     assert 0 < len(bad) < 4  # the premise of the test
     failed_before = session.failed

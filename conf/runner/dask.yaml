@@ -2,11 +2,6 @@
 # distributed.Client(address).get_executor(), a concurrent.futures.Executor.
 #   aoa-run runner=dask runner.address=tcp://HOST:8786 ...
 # The workers must import this project (same environment) and see the out= directory
-# (shared file system): each worker writes its runs' MCAP files itself.
+# (shared file system): each worker writes its runs' MCAP files itself. runner.address is
+# required: without it aoa-run stops with "runner.address: required ..." (exit 2).
 kind: dask
-workers: null
-# the scheduler's address, required: aoa-run stops with "runner.address: required ..." (exit 2)
-address: null
-batch_size: 10
-progress: auto
-log_every_s: 10.0

@@ -170,7 +170,7 @@ def copy_cell(src: Path, dst: Path) -> Path:
 def resolved_config(out, runs=RUNS, duration=20.0, window_s=10.0, planner=None, estimator=None,
                     scenario=None, **runner):
     """A resolved config of a tiny cell (what ``aoa-run`` would resolve), for run_cell."""
-    from pipeline.config import resolve
+    from pipeline.schema import resolve
 
     runner = {"workers": 2, "batch_size": 2, "progress": "none", **runner}
     return resolve({"scenario": {"duration": duration, "window_s": window_s, **(scenario or {})},

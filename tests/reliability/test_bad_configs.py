@@ -1,13 +1,13 @@
 """Bad configs: overrides drawn from the config schema, valid or not, of any type.
 
-The keys come from the dataclasses of :mod:`pipeline.config` (every scalar and list field
+The keys come from the dataclasses of :mod:`pipeline.schema` (every scalar and list field
 of the scenario, beacons, LSLA and RIG planners, estimator, runner and top level), the
 values from strategies for the field's type: in range, out of range, non-finite, of the
 wrong type (string, bool, list, mapping, null). Each override line goes through
-:func:`pipeline.config.precheck` — what ``aoa-run`` does before anything else — and the
+:func:`pipeline.precheck.precheck` — what ``aoa-run`` does before anything else — and the
 outcome must be one of:
 
-- accepted: every cell ``build_scenario``/``build_planner``/``build_ukf`` (and the runner
+- accepted: every cell ``build_scenario``/``build_planner``/``build_estimator`` (and the runner
   check) accept, without exception;
 - refused: one :class:`ConfigError` line ``<key>: <rule>`` whose key is a real config key
   (or the very key the override named, when that key does not exist).
@@ -28,7 +28,9 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from pipeline import config as C
+from pipeline import build as B
+from pipeline import precheck as P
+from pipeline import schema as S
 from pipeline.runner import check_runner
 
 from ._util import TINY, aoa_run
@@ -49,13 +51,13 @@ def schema_fields(cls, prefix: str) -> dict[str, typing.Any]:
     return out
 
 
-COMMON = {**schema_fields(C.ScenarioConfig, "scenario."),
-          **schema_fields(C.EstimatorConfig, "estimator."),
-          **schema_fields(C.RunnerConfig, "runner."),
-          **{k: v for k, v in schema_fields(C.Config, "").items()
+COMMON = {**schema_fields(S.scenario_schema(), "scenario."),
+          **schema_fields(S.option_schema("estimator", "ukf"), "estimator."),
+          **schema_fields(S.structured(S.RunnerParams), "runner."),
+          **{k: v for k, v in schema_fields(S.root_schema(), "").items()
              if k.split(".")[0] in ("runs", "seed", "experiment")}}
-LSLA = {**COMMON, **schema_fields(C.LSLAConfig, "planner.")}
-RIG = {**COMMON, **schema_fields(C.RIGConfig, "planner.")}
+LSLA = {**COMMON, **schema_fields(S.option_schema("planner", "lsla"), "planner.")}
+RIG = {**COMMON, **schema_fields(S.option_schema("planner", "rig"), "planner.")}
 #: every key a ConfigError may name: leaves, their list entries' fields, groups, parents
 KNOWN = set(LSLA) | set(RIG) | {"scenario.loss.beacon", "scenario.loss.time", "out"}
 KNOWN |= {k.rsplit(".", 1)[0] for k in KNOWN if "." in k}
@@ -149,13 +151,13 @@ def overrides(fields: dict, planner: str | None):
 def check_outcome(argv: list[str]) -> str:
     """precheck ``argv``; assert the accepted/refused contract; return which it was."""
     try:
-        cells = C.precheck(argv)
-    except C.ConfigError as err:
+        cells = P.precheck(argv)
+    except S.ConfigError as err:
         text = str(err)
         assert "\n" not in text and text == f"{err.key}: {err.rule}" and err.rule
         assert err.key.strip() == err.key and err.key, text
         # a real key, or the key (the line, for a line that has none) the override named
-        named = {C._override_key(a) for a in argv} | {"argv", "overrides"}
+        named = {P._override_key(a) for a in argv} | {"argv", "overrides"}
         assert base_key(err.key) in KNOWN or err.key in named, text
         return "refused"
     for cell in cells:
@@ -164,9 +166,9 @@ def check_outcome(argv: list[str]) -> str:
         except ValueError as exc:  # aoa-run refuses these before anything runs, one line
             assert re.fullmatch(r"runner\.\w+: .+", str(exc)), str(exc)
             return "refused"
-        scenario = C.build_scenario(cell)
-        C.build_planner(cell, scenario)
-        C.build_ukf(cell)
+        scenario = B.build_scenario(cell)
+        B.build_planner(cell, scenario)
+        B.build_estimator(cell)
     return "accepted"
 
 

@@ -23,7 +23,8 @@ from pathlib import Path
 
 import pytest
 
-from pipeline import config as C
+from pipeline import precheck as P
+from pipeline import schema as S
 
 from ._util import TINY, aoa_run
 
@@ -142,8 +143,8 @@ def test_dask_runner_only_connects_and_listens_nowhere(cases):
     with cases("runner=dask without address is refused"):
         with pytest.raises(ValueError, match=r"^runner.address: required for runner=dask"):
             check_runner({"kind": "dask", "address": None})
-        with pytest.raises(C.ConfigError, match=r"runner.address"):
-            C.precheck([*TINY, "runner=dask", "runner.address=' '"])
+        with pytest.raises(S.ConfigError, match=r"runner.address"):
+            P.precheck([*TINY, "runner=dask", "runner.address=' '"])
 
     def listening():
         return {(c.laddr.ip, c.laddr.port) for c in psutil.Process().net_connections(kind="inet")
@@ -192,10 +193,10 @@ TARGET_OVERRIDES = [
 @pytest.mark.parametrize("line", TARGET_OVERRIDES)
 def test_a_target_in_an_override_is_refused(line, cases):
     with cases(f"precheck {line}"):
-        with pytest.raises(C.ConfigError) as info:
-            C.precheck([*TINY, line])
+        with pytest.raises(S.ConfigError) as info:
+            P.precheck([*TINY, line])
         key = info.value.key
-        assert key.endswith("_target_") or key == C._override_key(line), str(info.value)
+        assert key.endswith("_target_") or key == P._override_key(line), str(info.value)
         assert "_target_ is not allowed" in info.value.rule
 
 
@@ -225,8 +226,8 @@ def test_a_target_in_a_config_dir_is_refused(tmp_path, name, cases):
     (extra / rel).parent.mkdir(parents=True)
     (extra / rel).write_text(text)
     with cases(f"--config-dir with {name}"):
-        with pytest.raises(C.ConfigError) as info:
-            C.precheck(["--config-dir", str(extra), *TINY, *argv])
+        with pytest.raises(S.ConfigError) as info:
+            P.precheck(["--config-dir", str(extra), *TINY, *argv])
         assert re.search(r"(_target_|\(\))$", info.value.key), str(info.value)
 
 

@@ -26,7 +26,7 @@ import pytest
 
 from aoa_ipp.beacons import StationaryBeacons
 from aoa_ipp.simulate import simulate
-from pipeline.config import build_planner, build_scenario, build_ukf
+from pipeline.build import build_estimator, build_planner, build_scenario
 from pipeline.logs import read_run, run_file_name, write_trajectory
 from pipeline.runner import run_cell
 
@@ -137,14 +137,14 @@ def stress_sweep(shared_session, tmp_path_factory):
             cfg["scenario"]["beacons"]["positions"] = SCIENCE_CASES[name]
             scenario = type(scenario)(**{**scenario.__dict__,
                                          "beacons": StationaryBeacons(tuple(map(tuple, SCIENCE_CASES[name])))})
-        direct = simulate(scenario, build_planner(cfg, scenario), build_ukf(cfg), 0, range(RUNS))
+        direct = simulate(scenario, build_planner(cfg, scenario), build_estimator(cfg), 0, range(RUNS))
         if name in CONFIG_CASES:
             result = run_cell(cfg, cell, session=shared_session)
             out[name] = (cell, direct, result)
         else:
             cell.mkdir(parents=True)
             write_trajectory(cell, direct, config=cfg, seed=0, model=scenario.model,
-                             ukf=build_ukf(cfg))
+                             ukf=build_estimator(cfg))
             out[name] = (cell, direct, None)
     return root, out
 

@@ -1,0 +1,290 @@
+"""The sweep precheck: compose an ``aoa-run`` command line as Hydra will and resolve every
+cell before anything runs or is written.
+
+:func:`precheck` expands a sweep exactly like Hydra's basic sweeper (the selected
+experiment's ``hydra.sweeper.params``, then the command line) and checks each cell with
+:func:`pipeline.schema.resolve`, so a bad value in the twentieth cell stops the sweep before
+the first one starts: one line ``<key>: <rule>``. It also refuses any entry of the composed
+``hydra`` node that would make Hydra import and call code named by a config.
+"""
+from __future__ import annotations
+
+import argparse
+import copy
+import os
+import re
+from pathlib import Path
+from typing import Any, Mapping, Optional
+
+from omegaconf import DictConfig, ListConfig
+from omegaconf import errors as oc_errors
+
+from pipeline.schema import ConfigError, conf_dir, from_omegaconf, register_configs, resolve
+
+
+#: The only code-naming keys allowed in the ``hydra`` node: Hydra itself only instantiates
+#: registered launcher and sweeper plugins from them (hydra.core.plugins.Plugins).
+_HYDRA_PLUGIN_TARGETS = ("hydra.launcher._target_", "hydra.sweeper._target_")
+
+
+def _hydra_code_key(hydra_node: Any) -> Optional[str]:
+    """Full key of the first entry of the composed ``hydra`` node that would make Hydra run
+    code named by a config: a ``_target_`` (``hydra.callbacks.*`` are instantiated
+    unchecked, and nested targets under the launcher/sweeper recursively) other than the
+    plugin targets, or a ``()`` factory key (``logging.config.dictConfig`` in
+    ``hydra.job_logging``/``hydra_logging``)."""
+    stack = [("hydra", hydra_node)]
+    while stack:
+        path, node = stack.pop()
+        if isinstance(node, (DictConfig, Mapping)):
+            for k in list(node.keys()):
+                sub = f"{path}.{k}"
+                if str(k) in ("_target_", "()") and sub not in _HYDRA_PLUGIN_TARGETS:
+                    return sub
+                try:
+                    child = node._get_node(k) if isinstance(node, DictConfig) else node[k]
+                except Exception:  # noqa: BLE001 - a node we cannot reach names no code
+                    continue
+                stack.append((sub, child))
+        elif isinstance(node, (ListConfig, list)):
+            for i in range(len(node)):
+                stack.append((f"{path}[{i}]", node._get_node(i) if isinstance(node, ListConfig)
+                              else node[i]))
+    return None
+
+
+class _ArgvError(Exception):
+    pass
+
+
+def _args_parser() -> argparse.ArgumentParser:
+    from hydra._internal.utils import get_args_parser
+
+    parser = get_args_parser()
+
+    def error(message):  # argparse would print usage and exit; we want one line
+        raise _ArgvError(message)
+
+    parser.error = error
+    return parser
+
+
+def _override_key(line: str) -> str:
+    key = line.split("=", 1)[0].strip().lstrip("+~").strip()
+    # a line without a key (empty, "+~", " ") is named by itself: never an empty key
+    return key.split("@", 1)[0] or line.strip() or "overrides"
+
+
+def _translate_hydra(exc: BaseException, overrides: list[str]) -> ConfigError:
+    """A Hydra composition failure as a ConfigError naming the offending key."""
+    from hydra.errors import MissingConfigException, OverrideParseException
+
+    if isinstance(exc, ConfigError):
+        return exc
+    if isinstance(exc, MissingConfigException):
+        missing = exc.missing_cfg_file or ""
+        group, _, option = missing.rpartition("/")
+        if group:
+            options = ", ".join(o for o in (exc.options or []))
+            rule = f"unknown option {option!r}"
+            if options:
+                rule += f" (choose from {options})"
+            where = re.match(r"In '([^']+)': Could not (?:find|load)", str(exc))
+            if where and where.group(1) != "config":  # named by a config file, not by you
+                rule += f" (named in {where.group(1)}.yaml's defaults)"
+            return ConfigError(group.replace("/", "."), rule)
+        return ConfigError("config", f"cannot find config {missing!r}")
+    if isinstance(exc, OverrideParseException):
+        line = getattr(exc, "override", None) or ""
+        return ConfigError(_override_key(line) if line else "overrides",
+                           f"cannot parse override {line!r}: {exc.message}")
+    cause = exc
+    while cause is not None:
+        if isinstance(cause, oc_errors.OmegaConfBaseException):
+            err = from_omegaconf(cause)
+            if err.key == "config":  # no key on the OmegaConf error: name the override
+                err = ConfigError(_key_in_message(str(exc), overrides), err.rule)
+            if err.key.endswith("_target_"):
+                key = err.key
+                if "." not in key:  # e.g. inside a list entry: OmegaConf has no full key
+                    key = next((_override_key(o) for o in overrides if "_target_" in o), key)
+                err = ConfigError(key, "_target_ is not allowed (configs are never "
+                                  "instantiated)")
+            return err
+        # Hydra re-raises a config file's composition error inside its except block
+        # (ConfigCompositionException without `from`): the OmegaConf error is the context.
+        cause = cause.__cause__ or cause.__context__
+    msg = str(exc).strip()
+    first = msg.splitlines()[0] if msg else type(exc).__name__
+    m = re.search(r"Could not find '([^']+)'", msg)
+    if m:  # a defaults-list entry naming a missing option (not from a command-line override)
+        group, _, option = m.group(1).rpartition("/")
+        return ConfigError(group.replace("/", ".") or "config", f"unknown option {option!r}")
+    return ConfigError(_key_in_message(msg, overrides), first)
+
+
+def _key_in_message(msg: str, overrides: list[str]) -> str:
+    for line in overrides:
+        if line and line in msg:
+            return _override_key(line)
+    for line in overrides:
+        key = _override_key(line)
+        if key and f"'{key}'" in msg:
+            return key
+    return "overrides"
+
+
+class _Composer:
+    """Hydra's config loader over ``conf/`` (GlobalHydra state is restored on exit)."""
+
+    def __init__(self, config_dir: Optional[str] = None, extra_dir: Optional[str] = None):
+        self.config_dir = config_dir or conf_dir()
+        self.extra_dir = extra_dir
+
+    def __enter__(self):
+        from hydra._internal.hydra import Hydra
+        from hydra._internal.utils import create_config_search_path
+        from hydra.core.global_hydra import GlobalHydra
+        from hydra.core.hydra_config import HydraConfig
+        from hydra.initialize import get_gh_backup
+        from hydra.core.config_search_path import SearchPathQuery
+
+        register_configs()
+        self._gh_backup = get_gh_backup()
+        self._hc_backup = HydraConfig.instance().cfg
+        GlobalHydra.instance().clear()
+        csp = create_config_search_path(search_path_dir=self.config_dir)
+        if self.extra_dir:
+            csp.prepend(provider="command-line", path=f"file://{self.extra_dir}",
+                        anchor=SearchPathQuery(provider="schema"))
+        self.hydra = Hydra.create_main_hydra2(task_name="app", config_search_path=csp)
+        return self
+
+    def __exit__(self, *exc):
+        from hydra.core.hydra_config import HydraConfig
+        from hydra.initialize import restore_gh_from_backup
+
+        restore_gh_from_backup(self._gh_backup)
+        HydraConfig.instance().cfg = self._hc_backup
+        return False
+
+    def compose(self, config_name: str, overrides: list[str], run_mode, **kw) -> DictConfig:
+        return self.hydra.compose_config(config_name=config_name, overrides=list(overrides),
+                                         run_mode=run_mode, with_log_configuration=False, **kw)
+
+
+def precheck(argv: list[str]) -> list[dict]:
+    """Validate an ``aoa-run`` command line before anything runs or is written.
+
+    ``argv`` is what follows the program name: Hydra flags (``-m/--multirun``,
+    ``-cn/--config-name``, ``-cd/--config-dir``, ...) and overrides. The config is composed
+    as Hydra will (``hydra.mode`` from the config counts like ``-m``); in multirun mode the
+    sweep is expanded exactly like Hydra's basic sweeper does it — the selected
+    experiment's ``hydra.sweeper.params`` first, then the command line (which replaces a
+    parameter of the same key), cartesian product in that key order, values by
+    ``sweep_string_iterator`` (so ranges and ``choice(...)`` work) — and each cell is
+    composed with its overrides and :func:`resolve`-d.
+
+    Returns the resolved config of every cell, in Hydra's job order (one for a single
+    run). Raises :class:`ConfigError` for the first bad cell, naming the key; its
+    ``overrides`` attribute lists that cell's overrides.
+    """
+    from hydra._internal.config_loader_impl import ConfigLoaderImpl
+    from hydra._internal.core_plugins.basic_sweeper import BasicSweeper
+    from hydra.core.hydra_config import HydraConfig
+    from hydra.core.override_parser.overrides_parser import OverridesParser
+    from hydra.errors import HydraException
+    from hydra.types import RunMode
+
+    try:
+        args = _args_parser().parse_args(list(argv))
+    except _ArgvError as exc:
+        raise ConfigError("argv", str(exc)) from None
+    overrides = list(args.overrides)
+    config_name = args.config_name or "config"
+    config_dir = None
+    if args.config_path is not None:
+        cp = args.config_path
+        config_dir = cp if os.path.isabs(cp) else str(Path(__file__).resolve().parent / cp)
+    extra = os.path.abspath(args.config_dir) if args.config_dir else None
+    if extra and not os.path.isdir(extra):
+        raise ConfigError("argv", f"--config-dir {args.config_dir!r} is not a directory")
+
+    parser = OverridesParser.create()
+    for line in overrides:  # parse one by one to name the bad one
+        try:
+            parser.parse_override(line)
+        except HydraException as exc:
+            raise ConfigError(_override_key(line), f"cannot parse override {line!r}: "
+                              f"{str(exc).splitlines()[0]}") from None
+    parsed = parser.parse_overrides(overrides)
+
+    with _Composer(config_dir, extra) as composer:
+        try:
+            base = composer.compose(config_name, overrides, RunMode.MULTIRUN,
+                                    validate_sweep_overrides=False)
+            mode = base.hydra.mode
+        except Exception:  # noqa: BLE001 - like Hydra's get_mode; the real error comes below
+            base, mode = None, None
+        multirun = args.multirun or mode == RunMode.MULTIRUN
+        if not multirun:
+            for o in parsed:
+                if o.is_sweep_override():
+                    raise ConfigError(o.get_key_element(), f"{o.input_line!r} is a sweep: add "
+                                      "-m (--multirun), or write a list as key=[a,b]")
+            cells = [overrides]
+        else:
+            try:
+                ConfigLoaderImpl.validate_sweep_overrides_legal(parsed, RunMode.MULTIRUN, True)
+                if base is None:
+                    base = composer.compose(config_name, overrides, RunMode.MULTIRUN)
+            except Exception as exc:  # noqa: BLE001 - every Hydra failure becomes one line
+                raise _translate_hydra(exc, overrides) from None
+            # as Hydra.multirun + BasicSweeper.sweep: the sweeper's params, then the task
+            # overrides (a same-key override replaces the param); hydra.* overrides are
+            # prepended to every cell (ConfigLoaderImpl.load_sweep_config)
+            params = base.hydra.sweeper.get("params") or {}
+            lines = [f"{k}={v}" for k, v in params.items()] + list(base.hydra.overrides.task)
+            try:
+                # with the config loader, so that glob(...) over a group expands too
+                swept = OverridesParser.create(config_loader=composer.hydra.config_loader) \
+                    .parse_overrides(lines)
+                batches = BasicSweeper.split_arguments(swept, None)[0]
+            except HydraException as exc:
+                raise ConfigError("hydra.sweeper.params", str(exc).splitlines()[0]) from None
+            hydra_overrides = list(base.hydra.overrides.hydra)
+            cells = [hydra_overrides + list(batch) for batch in batches]
+
+        # Compose once per distinct set of group overrides, then apply each cell's value
+        # overrides with Hydra's own function, as its config loader does after composing the
+        # defaults list: the same config as one full compose per cell, ~20x faster.
+        repo = composer.hydra.config_loader.repository
+        bases: dict = {}
+        results = []
+        for cell in cells:
+            try:
+                parsed_cell = parser.parse_overrides(cell)
+                groups, values = [], []
+                for o in parsed_cell:
+                    is_dict = isinstance(o.value(), dict)
+                    (values if is_dict or not repo.group_exists(o.key_or_group)
+                     else groups).append(o)
+                key = tuple(o.input_line for o in groups)
+                if key not in bases:
+                    bases[key] = composer.compose(config_name, list(key), RunMode.RUN)
+                cfg = copy.deepcopy(bases[key])
+                ConfigLoaderImpl._apply_overrides_to_config(values, cfg)
+            except Exception as exc:  # noqa: BLE001
+                err = _translate_hydra(exc, cell)
+                raise ConfigError(err.key, err.rule, cell) from None
+            code_key = _hydra_code_key(cfg._get_node("hydra")) if "hydra" in cfg else None
+            if code_key:
+                what = "a () factory" if code_key.endswith("()") else "_target_"
+                raise ConfigError(code_key, f"{what} is not allowed (configs are never "
+                                  "instantiated; Hydra would import and call it)", cell)
+            HydraConfig.instance().set_config(cfg)
+            try:
+                results.append(resolve(cfg))
+            except ConfigError as err:
+                raise ConfigError(err.key, err.rule, cell) from None
+        return results
