@@ -36,6 +36,9 @@ SCHEMA_NAME = "aoa_schema"
 TOP_KEYS = ("scenario", "planner", "estimator", "runner", "runs", "seed", "out", "experiment")
 #: the groups whose option is chosen by a ``name`` key, and their registries
 CHOSEN_BY_NAME = {"planner": planners, "estimator": estimators}
+#: the option of a group when a plain config (e.g. written before the group had options)
+#: names none; config.yaml's defaults list says the same for composed configs
+DEFAULT_OPTION = {"estimator": "ukf"}
 
 
 # ---------------------------------------------------------------------------------------
@@ -375,6 +378,8 @@ def _typed(container: dict) -> dict:
     schema = OmegaConf.structured(root_schema())
     for group in CHOSEN_BY_NAME:
         node = container.get(group)
+        if isinstance(node, Mapping) and "name" not in node and group in DEFAULT_OPTION:
+            node = container[group] = {"name": DEFAULT_OPTION[group], **node}
         if not isinstance(node, Mapping):
             names = ", ".join(CHOSEN_BY_NAME[group].names())
             raise ConfigError(group, f"must be a {group} config (choose one with {group}=<name>: "
