@@ -145,21 +145,31 @@ def nees_figure(t, nees_mean, band: tuple[float, float], n_runs: int, title: str
     return _save(fig, path)
 
 
+def _planner_spec(row: dict):
+    from aoa_ipp.registry import planners
+
+    name = row.get("planner")
+    return planners.get(name) if name in planners else None
+
+
 def tree_size(row: dict):
-    """Waypoints per decision: m + m^2 + ... + m^l for LSLA, n_samples for RIG (else None)."""
-    if row.get("planner") == "lsla" and row.get("l") is not None and row.get("m") is not None:
-        m, l = int(row["m"]), int(row["l"])
-        return sum(m**i for i in range(1, l + 1))
-    if row.get("planner") == "rig" and row.get("n_samples") is not None:
-        return int(row["n_samples"])
-    return None
+    """Covariance evaluations per decision of a summary row's planner (its registered
+    ``nodes_per_decision`` at the row's reported parameters), else None."""
+    spec = _planner_spec(row)
+    if spec is None or spec.nodes_per_decision is None:
+        return None
+    try:
+        params = spec.params.from_dict({k: row[k] for k in spec.report_keys
+                                        if row.get(k) is not None})
+    except (ValueError, TypeError):
+        return None
+    return spec.nodes(params)
 
 
 def _group(row: dict) -> str:
-    if row.get("planner") == "lsla":
-        return f"LSLA branch={row.get('branch')}"
-    if row.get("planner") == "rig":
-        return f"RIG r_near={row.get('r_near')}"
+    spec = _planner_spec(row)
+    if spec is not None and spec.group_key:
+        return f"{spec.name.upper()} {spec.group_key}={row.get(spec.group_key)}"
     return str(row.get("planner"))
 
 

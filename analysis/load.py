@@ -287,8 +287,12 @@ def load_cell(path) -> Cell:
                 problems=problems, runs_expected=runs_expected, failed_runs=failed_runs)
 
 
-#: Planner parameters reported in metrics.json, by planner name.
-PLANNER_PARAMS = {"lsla": ("l", "m", "branch", "objective"), "rig": ("r_near", "n_samples")}
+def report_keys(planner: str | None) -> tuple[str, ...]:
+    """The parameters a planner reports (its registered spec's ``report_keys``); none for a
+    planner this installation does not know (e.g. a plugin that is not installed here)."""
+    from aoa_ipp.registry import planners
+
+    return planners.get(planner).report_keys if planner in planners else ()
 
 
 def describe(config: dict) -> dict:
@@ -297,7 +301,7 @@ def describe(config: dict) -> dict:
     pl = (config or {}).get("planner") or {}
     name = pl.get("name")
     out = {"scenario": sc.get("name"), "planner": name}
-    for key in PLANNER_PARAMS.get(name, ()):
+    for key in report_keys(name):
         out[key] = pl.get(key)
     return out
 
@@ -305,7 +309,7 @@ def describe(config: dict) -> dict:
 def label(desc: dict) -> str:
     """Short human label of a cell, e.g. ``s1 lsla l=3 m=3 branch=all``."""
     parts = [str(desc.get("scenario") or "?"), str(desc.get("planner") or "?")]
-    for key in PLANNER_PARAMS.get(desc.get("planner"), ()):
+    for key in report_keys(desc.get("planner")):
         value = desc.get(key)
         if value is None or (key == "objective" and value == "posterior"):
             continue  # the default objective goes unsaid

@@ -208,6 +208,11 @@ class Registry(Generic[S]):
         self._load()
         return sorted(self._specs.items())
 
+    def problem(self, name: str) -> str | None:
+        """Why the plugin entry ``name`` could not be loaded, or None."""
+        self._load()
+        return self._broken.get(name)
+
     def origin(self, name: str) -> str:
         """Where ``name`` came from: ``""`` for a built-in entry, else its entry point."""
         self._load()

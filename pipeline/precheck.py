@@ -19,7 +19,8 @@ from typing import Any, Mapping, Optional
 from omegaconf import DictConfig, ListConfig
 from omegaconf import errors as oc_errors
 
-from pipeline.schema import ConfigError, conf_dir, from_omegaconf, register_configs, resolve
+from pipeline.schema import (CHOSEN_BY_NAME, ConfigError, conf_dir, from_omegaconf,
+                             register_configs, resolve)
 
 
 #: The only code-naming keys allowed in the ``hydra`` node: Hydra itself only instantiates
@@ -84,6 +85,9 @@ def _translate_hydra(exc: BaseException, overrides: list[str]) -> ConfigError:
     if isinstance(exc, MissingConfigException):
         missing = exc.missing_cfg_file or ""
         group, _, option = missing.rpartition("/")
+        registry = CHOSEN_BY_NAME.get(group)
+        if registry is not None and registry.problem(option):
+            return ConfigError(group, registry.problem(option))
         if group:
             options = ", ".join(o for o in (exc.options or []))
             rule = f"unknown option {option!r}"
