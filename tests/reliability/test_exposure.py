@@ -68,7 +68,7 @@ def code_strings_and_calls(path: Path):
 
 def test_sources_were_found():
     names = {p.relative_to(ROOT).as_posix() for p in SOURCES}
-    assert {"pipeline/runner.py", "pipeline/config.py", "analysis/rerun_view.py"} <= names
+    assert {"pipeline/runner.py", "pipeline/precheck.py", "analysis/rerun_view.py"} <= names
 
 
 # ------------------------------------------------------------------------------ Rerun
