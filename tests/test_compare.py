@@ -18,7 +18,8 @@ from analysis import metrics as M
 from analysis.compare import compare_cells, main
 from analysis.load import load_cell
 from aoa_ipp.simulate import simulate
-from pipeline.config import build_planner, build_scenario, build_ukf, resolve
+from pipeline.build import build_estimator, build_planner, build_scenario
+from pipeline.schema import resolve
 from pipeline.runner import run_cell
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -45,7 +46,7 @@ def cells(tmp_path_factory):
 
 
 def direct(cfg):
-    tr = simulate(build_scenario(cfg), build_planner(cfg), build_ukf(cfg), cfg["seed"], range(cfg["runs"]))
+    tr = simulate(build_scenario(cfg), build_planner(cfg), build_estimator(cfg), cfg["seed"], range(cfg["runs"]))
     return tr
 
 
