@@ -184,3 +184,15 @@ def test_needs_its_state():
         planner.decide(None, belief, MODEL, UKF)
     with pytest.raises(ValueError):
         planner.decide(planner.init_state(rngs([0]), MODEL), belief, MODEL, UKF)
+
+
+def test_through_the_pipeline_config():
+    from pipeline.build import build_planner
+    from pipeline.schema import ConfigError, resolve
+
+    base = {"scenario": {"duration": 20.0, "window_s": 10.0}, "estimator": {}, "runs": 2,
+            "seed": 0, "out": "x", "runner": {}}
+    planner = build_planner(resolve({**base, "planner": {"name": "cem", "samples": 10}}))
+    assert isinstance(planner, CEM) and planner.params == CEMParams(samples=10)
+    with pytest.raises(ConfigError, match=r"planner\.elites: must be <= samples"):
+        resolve({**base, "planner": {"name": "cem", "samples": 3, "elites": 4}})

@@ -345,3 +345,17 @@ def test_params_round_trip():
     assert p.plan_points == 7 and p.name == "tree"
     q = TreeSearch(TreeParams.from_dict(p.params.to_dict()))
     assert q.params == p.params
+
+
+def test_through_the_pipeline_config():
+    """planner=tree through the registry-driven config: parameters checked with their key."""
+    from pipeline.build import build_planner
+    from pipeline.schema import ConfigError, resolve
+
+    base = {"scenario": {"duration": 20.0, "window_s": 10.0}, "estimator": {}, "runs": 2,
+            "seed": 0, "out": "x", "runner": {}}
+    cfg = resolve({**base, "planner": {"name": "tree", "depth": 12, "beam": 0}})
+    planner = build_planner(cfg)
+    assert isinstance(planner, TreeSearch) and planner.params == TreeParams(depth=12, beam=0)
+    with pytest.raises(ConfigError, match=r"planner\.depth: must be >= 1 \(got 0\)"):
+        resolve({**base, "planner": {"name": "tree", "depth": 0}})
