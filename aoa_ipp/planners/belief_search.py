@@ -34,6 +34,18 @@ SUMMARIES = ("mean", "p_pred", "cov", "clearance", "det_pred", "det_upd", "tr_up
              "pd_pred", "pd_upd")
 
 
+def belief_arrays(belief, predict_beacons: bool):
+    """``(mean, cov, heard, beacons, velocity)`` of a Belief as float/bool arrays; beacons
+    not heard are zeroed (they never matter, and callers may pass NaN for a lost beacon);
+    ``velocity`` is None unless the look-ahead predicts beacons."""
+    heard = np.asarray(belief.heard, dtype=bool)
+    beacons = np.where(heard[..., None], np.asarray(belief.beacons, dtype=float), 0.0)
+    velocity = (np.where(heard[..., None], np.asarray(belief.beacon_velocity, dtype=float), 0.0)
+                if predict_beacons else None)
+    return (np.asarray(belief.mean, dtype=float), np.asarray(belief.cov, dtype=float), heard,
+            beacons, velocity)
+
+
 def beacons_at(beacons, velocity, step: int, model: ModelParams, predict_beacons: bool):
     """Beacon positions (N, B, 2) the look-ahead uses at filter step ``step`` (1-based)."""
     return beacons + (step * model.T) * velocity if predict_beacons else beacons
@@ -76,6 +88,12 @@ class BranchCost:
     branch: str
     discount: float = 1.0
     terminal_weight: float = 0.0
+
+    @classmethod
+    def of(cls, params) -> "BranchCost":
+        """The branch cost of a planner's parameters (objective, branch, discount,
+        terminal_weight fields)."""
+        return cls(params.objective, params.branch, params.discount, params.terminal_weight)
 
     def add(self, cost, node_obj, step: int):
         """Running cost after the node at filter step ``step`` (1-based): arrays of one shape."""
@@ -146,3 +164,25 @@ def steer_away(mean0, cov0, beacons, velocity, heard, omegas, levels: int, hold:
         plan[:, j] = x[:, :2]
     cost = np.where(np.isfinite(cost), cost, score(cov0, objective))
     return branch, plan, cost
+
+
+def finish(branch, plan, cost, arrays, omegas, levels: int, hold: int, objective: str,
+           predict_beacons: bool, model: ModelParams, ukf: UKFParams):
+    """The decision of a search: runs whose ``cost`` is not finite steer away
+    (:func:`steer_away`). branch (N, levels), plan (N, levels, 2), cost (N,) of the chosen
+    branches; arrays from :func:`belief_arrays`. Returns ``(Decision, steered_away (N,) bool,
+    node evaluations of the fallback)``."""
+    from .base import Decision
+
+    away = ~np.isfinite(cost)
+    evaluated = 0
+    if away.any():
+        mean0, cov0, heard, beacons, velocity = arrays
+        r = np.flatnonzero(away)
+        b_away, p_away, c_away = steer_away(
+            mean0[r], cov0[r], beacons[r], None if velocity is None else velocity[r], heard[r],
+            omegas, levels, hold, objective, predict_beacons, model, ukf)
+        branch, plan, cost = branch.copy(), plan.copy(), cost.copy()
+        branch[r], plan[r], cost[r] = b_away, p_away, c_away
+        evaluated = r.size * omegas.shape[0] * levels * hold
+    return Decision(omega=branch[:, 0].copy(), cost=cost, branch=branch, plan=plan), away, evaluated

@@ -29,8 +29,9 @@ from ..objectives import OBJECTIVES
 from ..registry import PlannerSpec, register_planner
 from ..schema import ParamError, Params, param, rules
 from ..ukf import UKFParams
-from .base import Belief, Decision, Planner, params_from_args
-from .belief_search import BranchCost, beacons_at, expand, feasible, kernel_constants, steer_away
+from .base import Belief, Planner, params_from_args
+from .belief_search import (BranchCost, beacons_at, belief_arrays, expand, feasible, finish,
+                            kernel_constants)
 from .lsla import BRANCH_MODES, node_objective
 
 #: turn rates the steer-away fallback chooses from (LSLA's default m)
@@ -83,8 +84,7 @@ class CEM(Planner):
         """``CEM(params)`` or ``CEM(horizon=..., ...)`` (fields of :class:`CEMParams`)."""
         self.params = self.p = params_from_args(CEMParams, args, kw)
         self.plan_points = self.p.horizon
-        self.cost_rule = BranchCost(self.p.objective, self.p.branch, self.p.discount,
-                                    self.p.terminal_weight)
+        self.cost_rule = BranchCost.of(self.p)
 
     def __repr__(self) -> str:
         return f"CEM({self.p!r})"
@@ -129,15 +129,11 @@ class CEM(Planner):
         """``(Decision, new_state, nodes_evaluated, steered_away)`` for the N runs of
         ``state``; the last (N,) bool: the runs none of whose samples was feasible."""
         p = self.p
-        mean0 = np.asarray(belief.mean, dtype=float)
-        cov0 = np.asarray(belief.cov, dtype=float)
+        arrays = belief_arrays(belief, p.predict_beacons)
+        mean0, cov0, heard, beacons, velocity = arrays
         n = mean0.shape[0]
         if state is None or len(state.rngs) != n:
             raise ValueError("CEM.decide needs the state from init_state for the same N runs")
-        heard = np.asarray(belief.heard, dtype=bool)
-        beacons = np.where(heard[..., None], np.asarray(belief.beacons, dtype=float), 0.0)
-        velocity = (np.where(heard[..., None], np.asarray(belief.beacon_velocity, dtype=float), 0.0)
-                    if p.predict_beacons else None)
         w = model.omega_max
         H, S = p.horizon, p.samples
         mu = np.where(np.isnan(state.plan), 0.0, state.plan)
@@ -170,19 +166,10 @@ class CEM(Planner):
             sigma = np.where(refit, np.maximum(np.sqrt(e_var), p.min_std * w), sigma)
         evaluated = p.iterations * S * H * p.hold * n
 
-        branch, plan, chosen_cost = best, best_plan, best_cost
-        away = ~np.isfinite(best_cost)
-        if away.any():
-            r = np.flatnonzero(away)
-            b_away, p_away, c_away = steer_away(
-                mean0[r], cov0[r], beacons[r], None if velocity is None else velocity[r],
-                heard[r], np.linspace(-w, w, STEER_AWAY_RATES), H, p.hold, p.objective,
-                p.predict_beacons, model, ukf)
-            branch, plan, chosen_cost = branch.copy(), plan.copy(), chosen_cost.copy()
-            branch[r], plan[r], chosen_cost[r] = b_away, p_away, c_away
-            evaluated += r.size * STEER_AWAY_RATES * H * p.hold
-        decision = Decision(omega=branch[:, 0].copy(), cost=chosen_cost, branch=branch, plan=plan)
-        return decision, CEMState(state.rngs, self._shift(branch)), evaluated, away
+        decision, away, fallback = finish(best, best_plan, best_cost, arrays,
+                                          np.linspace(-w, w, STEER_AWAY_RATES), H, p.hold,
+                                          p.objective, p.predict_beacons, model, ukf)
+        return decision, CEMState(state.rngs, self._shift(decision.branch)), evaluated + fallback, away
 
     def _decide(self, state, belief: Belief, model: ModelParams, ukf: UKFParams):
         decision, state, _, _ = self.search(state, belief, model, ukf)

@@ -42,8 +42,9 @@ from ..objectives import OBJECTIVES
 from ..registry import PlannerSpec, register_planner
 from ..schema import Params, param, rules
 from ..ukf import UKFParams
-from .base import Belief, Decision, Planner, params_from_args
-from .belief_search import BranchCost, beacons_at, expand, feasible, kernel_constants, steer_away
+from .base import Belief, Planner, params_from_args
+from .belief_search import (BranchCost, beacons_at, belief_arrays, expand, feasible, finish,
+                            kernel_constants)
 from .lsla import BRANCH_MODES, node_objective
 from .lsla_kernel import _chol3, _njit, _wrap
 
@@ -132,8 +133,7 @@ class TreeSearch(Planner):
         """``TreeSearch(params)`` or ``TreeSearch(depth=..., ...)`` (fields of :class:`TreeParams`)."""
         self.params = self.p = params_from_args(TreeParams, args, kw)
         self.plan_points = self.p.depth
-        self.cost_rule = BranchCost(self.p.objective, self.p.branch, self.p.discount,
-                                    self.p.terminal_weight)
+        self.cost_rule = BranchCost.of(self.p)
 
     def __repr__(self) -> str:
         return f"TreeSearch({self.p!r})"
@@ -163,13 +163,9 @@ class TreeSearch(Planner):
         p = self.p
         omegas = self.turn_rates(model)
         m = p.m
-        mean0 = np.asarray(belief.mean, dtype=float)
-        cov0 = np.asarray(belief.cov, dtype=float)
+        arrays = belief_arrays(belief, p.predict_beacons)
+        mean0, cov0, heard, beacons, velocity = arrays
         n = mean0.shape[0]
-        heard = np.asarray(belief.heard, dtype=bool)
-        beacons = np.where(heard[..., None], np.asarray(belief.beacons, dtype=float), 0.0)
-        velocity = (np.where(heard[..., None], np.asarray(belief.beacon_velocity, dtype=float), 0.0)
-                    if p.predict_beacons else None)
 
         consts = kernel_constants(model, ukf)
         run = np.arange(n)
@@ -223,16 +219,9 @@ class TreeSearch(Planner):
             chosen_cost[done] = ranked[first]
             branch[done] = omegas[turns[first]]
             plan[done] = waypoints[first]
-        away = ~np.isfinite(chosen_cost)
-        if away.any():
-            r = np.flatnonzero(away)
-            b_away, p_away, c_away = steer_away(
-                mean0[r], cov0[r], beacons[r], None if velocity is None else velocity[r],
-                heard[r], omegas, p.depth, p.hold, p.objective, p.predict_beacons, model, ukf)
-            branch[r], plan[r], chosen_cost[r] = b_away, p_away, c_away
-            evaluated += r.size * m * p.depth * p.hold
-        decision = Decision(omega=branch[:, 0].copy(), cost=chosen_cost, branch=branch, plan=plan)
-        return decision, evaluated, away
+        decision, away, fallback = finish(branch, plan, chosen_cost, arrays, omegas, p.depth,
+                                          p.hold, p.objective, p.predict_beacons, model, ukf)
+        return decision, evaluated + fallback, away
 
     def _decide(self, state, belief: Belief, model: ModelParams, ukf: UKFParams):
         return self.search(belief, model, ukf)[0], state
