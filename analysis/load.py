@@ -4,21 +4,24 @@ Only complete runs of equal length are stacked (N, K+1, ...). Every file that is
 stacked is reported by name with what is wrong and how many steps were lost, so every
 number the analysis prints can say how many runs it rests on.
 
-Reads files through :mod:`pipeline.logs` (``read_run``, ``LogError``, ``iter_run_files``);
-analysis never re-runs a simulation.
+Reads files through :mod:`pipeline.log_reader` (``read_run``, ``LogError``) and
+:func:`pipeline.log_format.iter_run_files`; analysis never re-runs a simulation. The
+stacked arrays are the run fields of :data:`aoa_ipp.trajectory.STEP_FIELDS`.
 """
 from __future__ import annotations
 
 import json
 from collections import Counter
+from collections.abc import Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
-#: Arrays stacked per run (the Trajectory contract, without the leading run axis).
-STACKED = ("truth", "estimate", "covariance", "omega", "bearings", "heard", "beacons",
-           "objective", "decision_time_s", "plan")
+from aoa_ipp.trajectory import STEP_FIELDS, StepField, run_arrays
+from pipeline.log_format import iter_run_files
+from pipeline.log_reader import LogError, read_run
+
 #: Config sections that must agree between a run file and its cell (the science).
 SCIENCE_KEYS = ("scenario", "planner", "estimator")
 
@@ -52,7 +55,8 @@ class Cell:
 
     path: the cell directory; config: the resolved experiment config (dict);
     meta: cell.json (None if absent); run_index (N,) and seeds (N,) of the stacked runs;
-    t (K+1,); arrays: name -> (N, K+1, ...) (see STACKED); model: the first stacked run's
+    t (K+1,); arrays: name -> (N, K+1, ...), one per run field of the declaration that every
+    stacked run holds (:data:`aoa_ipp.trajectory.STEP_FIELDS`); model: the first stacked run's
     model metadata; problems: files not stacked; runs_expected: runs the cell was asked for;
     failed_runs: {run index: message} of runs the pipeline recorded as failed.
     """
@@ -132,24 +136,14 @@ def expected_steps_from(config: dict) -> int | None:
         return None
 
 
-def _run_files(path: Path) -> list[Path]:
-    try:
-        from pipeline.logs import iter_run_files
-        files = list(iter_run_files(path))
-    except ImportError:
-        files = sorted(path.glob("run_*.mcap"))
-    return [Path(f) for f in files]
-
-
-def load_cell(path) -> Cell:
+def load_cell(path, fields: Iterable[StepField] = STEP_FIELDS) -> Cell:
     """Read every run file of the cell at ``path`` and stack the complete ones.
 
     Raises :class:`CellError` (message starting with the path) if the directory does not
     exist, holds no run files, or no run can be stacked; per-file problems go to
-    ``Cell.problems``.
+    ``Cell.problems``. ``fields`` is the declaration the files are read by.
     """
-    from pipeline.logs import LogError, read_run
-
+    fields = tuple(fields)
     path = Path(path)
     if not path.exists():
         raise CellError(f"{path}: no such file or directory")
@@ -169,7 +163,7 @@ def load_cell(path) -> Cell:
         if isinstance(st, dict) and st.get("status") == "failed":
             failed_runs[int(key)] = st.get("error") or "failed (no message)"
 
-    files = _run_files(path)
+    files = list(iter_run_files(path))
     if not files:
         raise CellError(f"{path}: no run files (run_*.mcap)")
     expected = expected_steps_from(config)
@@ -177,7 +171,7 @@ def load_cell(path) -> Cell:
     logs = []
     for f in files:
         try:
-            log = read_run(f)
+            log = read_run(f, fields)
         except LogError as exc:
             msg = str(exc)
             prefix = str(f)
@@ -276,7 +270,7 @@ def load_cell(path) -> Cell:
     complete.sort(key=lambda l: int(l.run_index))
     problems.sort(key=lambda p: p.file)
     arrays = {}
-    for name in STACKED:
+    for name in run_arrays(fields):
         if all(name in l.arrays for l in complete):
             arrays[name] = np.stack([np.asarray(l.arrays[name]) for l in complete])
     t = np.asarray(complete[0].arrays["t"], dtype=float)

@@ -19,8 +19,10 @@ Entity layout (``run_XXXX`` is the run index, k = 0..K the step):
 - ``series/<metric>/run_XXXX`` — Scalars: ``log10_det/run_XXXX/{det_P,pcrlb}`` (log10 of
   det P_{k|k} (Eq. 11) and of det J_k^-1, the PCRLB), ``nees`` (e^T P^-1 e, with the 95%
   chi-square band of 3 dof in ``nees/chi2_95``), ``position_error_km``, ``heading_error_rad``
-  (wrapped), ``omega``, ``objective`` (log10 unless it can be <= 0, see
-  :func:`objective_series`), ``decision_time_s``.
+  (wrapped), and one series per per-step scalar field of
+  :data:`aoa_ipp.trajectory.STEP_FIELDS` under its name (``omega``, ``objective``,
+  ``decision_time_s``, ...), as logged or through its entry in :data:`SERIES_TRANSFORMS`
+  (``objective``: log10 unless it can be <= 0, see :func:`objective_series`).
 
 Every time-varying entity is sent with one :func:`rerun.send_columns` call on the ``step``
 (sequence) and ``time`` (duration, s) timelines. Non-finite rows (a failed run after its
@@ -46,6 +48,9 @@ import rerun.blueprint as rrb  # noqa: E402
 
 from aoa_ipp.angles import wrap  # noqa: E402
 from aoa_ipp.model import ModelParams  # noqa: E402
+from aoa_ipp.trajectory import STEP_FIELDS, StepField  # noqa: E402
+from pipeline.log_format import iter_run_files  # noqa: E402
+from pipeline.log_reader import LogError, read_run  # noqa: E402
 
 APPLICATION_ID = "aoa_ipp"
 ELLIPSE_POINTS = 64
@@ -53,14 +58,12 @@ DEFAULT_MAX_RUNS = 10
 #: two-sided 95% interval of chi-square with 3 degrees of freedom (NEES of one run)
 CHI2_3DOF_95 = (0.2157952826238981, 9.348403604496149)
 
-SERIES = (
+#: Time series computed from the arrays: (entity under ``series/``, view title).
+DERIVED_SERIES = (
     ("log10_det", "log10 det P and PCRLB"),
     ("nees", "NEES"),
     ("position_error_km", "position error (km)"),
     ("heading_error_rad", "heading error (rad)"),
-    ("omega", "turn rate (rad/s)"),
-    ("objective", "objective of the chosen branch (log10)"),
-    ("decision_time_s", "decision time (s)"),
 )
 
 _PALETTE = np.array([
@@ -169,6 +172,28 @@ def objective_series(run, objective):
         return np.log10(objective), True
 
 
+#: Per-step scalar fields plotted through a function ``(run, values) -> (values, is_log10)``
+#: instead of as logged.
+SERIES_TRANSFORMS = {"objective": objective_series}
+
+
+def series_fields(fields=STEP_FIELDS) -> list[StepField]:
+    """The per-step numeric scalar run fields of a declaration: one time series each."""
+    return [f for f in fields if f.scope == "run" and f.scalar and np.dtype(f.dtype).kind != "b"]
+
+
+def series_views(fields=STEP_FIELDS) -> list[tuple[str, str]]:
+    """(entity under ``series/``, view title) of every time-series view: the derived series,
+    then one per :func:`series_fields` entry, titled by its name and unit."""
+    views = list(DERIVED_SERIES)
+    for f in series_fields(fields):
+        unit = "" if f.unit == "–" else f.unit
+        if f.name in SERIES_TRANSFORMS:
+            unit = ", ".join(filter(None, [unit, "log10 where positive"]))
+        views.append((f.name, f"{f.name} ({unit})" if unit else f.name))
+    return views
+
+
 # ---------------------------------------------------------------------------------------------
 # logging into a recording
 
@@ -183,11 +208,9 @@ def run_name(run) -> str:
 
 def _usable_arrays(run) -> dict[str, np.ndarray]:
     """The run's arrays cut to the common number of steps (a damaged file may be ragged)."""
-    a = {k: np.asarray(v) for k, v in run.arrays.items()}
-    keys = [k for k in ("t", "truth", "estimate", "covariance", "omega", "bearings", "heard",
-                        "beacons", "objective", "decision_time_s", "plan") if k in a]
-    n = min(len(a[k]) for k in keys)
-    return {k: a[k][:n] for k in keys}
+    a = {k: np.asarray(v) for k, v in run.arrays.items() if np.ndim(v) >= 1}
+    n = min(len(v) for v in a.values())
+    return {k: v[:n] for k, v in a.items()}
 
 
 def _indexes(steps, t):
@@ -230,8 +253,10 @@ def _send_strips(rec, path, steps, t, strips, counts, color, radius):
         recording=rec)
 
 
-def log_run(run, rec: rr.RecordingStream, color, *, notes: list[str] | None = None) -> None:
-    """Log one RunLog-like run (attributes ``run_index``, ``config``, ``model``, ``arrays``)."""
+def log_run(run, rec: rr.RecordingStream, color, *, notes: list[str] | None = None,
+            fields: tuple[StepField, ...] = STEP_FIELDS) -> None:
+    """Log one RunLog-like run (attributes ``run_index``, ``config``, ``model``, ``arrays``);
+    ``fields`` is the declaration whose per-step scalars become time series."""
     notes = notes if notes is not None else []
     a = _usable_arrays(run)
     name = run_name(run)
@@ -340,16 +365,17 @@ def log_run(run, rec: rr.RecordingStream, color, *, notes: list[str] | None = No
     _send_scalars(rec, f"series/position_error_km/{name}", steps, t,
                   np.linalg.norm(err[:, :2], axis=-1), color, label)
     _send_scalars(rec, f"series/heading_error_rad/{name}", steps, t, err[:, 2], color, label)
-    for key in ("omega", "decision_time_s"):
-        if key in a:
-            _send_scalars(rec, f"series/{key}/{name}", steps, t, a[key], color, label)
-    if "objective" in a:
-        values, log = objective_series(run, a["objective"])
-        _send_scalars(rec, f"series/objective/{name}", steps, t, values, color,
+    for f in series_fields(fields):
+        if f.name not in a:
+            continue
+        transform = SERIES_TRANSFORMS.get(f.name)
+        values, log = (a[f.name], False) if transform is None else transform(run, a[f.name])
+        _send_scalars(rec, f"series/{f.name}/{name}", steps, t, values, color,
                       f"{label} log10" if log else label)
 
 
-def log_runs(runs, recording: rr.RecordingStream) -> list[str]:
+def log_runs(runs, recording: rr.RecordingStream,
+             fields: tuple[StepField, ...] = STEP_FIELDS) -> list[str]:
     """Log RunLog-like runs into ``recording``, overlaid (one colour per run).
 
     Each run needs ``run_index``, ``config`` (dict with ``scenario.P0``), ``model`` (dict of
@@ -361,7 +387,7 @@ def log_runs(runs, recording: rr.RecordingStream) -> list[str]:
     notes: list[str] = []
     last = [0, 0.0]
     for j, run in enumerate(runs):
-        log_run(run, recording, _PALETTE[j % len(_PALETTE)], notes=notes)
+        log_run(run, recording, _PALETTE[j % len(_PALETTE)], notes=notes, fields=fields)
         t = np.asarray(run.arrays["t"], dtype=float)
         t = t[np.isfinite(t)]
         if len(t) and t[-1] >= last[1]:
@@ -378,9 +404,10 @@ def log_runs(runs, recording: rr.RecordingStream) -> list[str]:
     return notes
 
 
-def make_blueprint() -> rrb.Blueprint:
-    """The 2D map on the left, one time-series view per metric on the right."""
-    series = [rrb.TimeSeriesView(origin=f"series/{key}", name=title) for key, title in SERIES]
+def make_blueprint(fields: tuple[StepField, ...] = STEP_FIELDS) -> rrb.Blueprint:
+    """The 2D map on the left, one time-series view per series on the right."""
+    series = [rrb.TimeSeriesView(origin=f"series/{key}", name=title)
+              for key, title in series_views(fields)]
     return rrb.Blueprint(
         rrb.Horizontal(
             rrb.Spatial2DView(origin="map", name="map (km)"),
@@ -400,10 +427,8 @@ def _load(path: Path, max_runs: int | None, err) -> tuple[list, int]:
 
     Returns (runs, number of run files found).
     """
-    from pipeline import logs
-
     if path.is_dir():
-        files = list(logs.iter_run_files(path))
+        files = list(iter_run_files(path))
     else:
         files = [path]
     total = len(files)
@@ -413,8 +438,8 @@ def _load(path: Path, max_runs: int | None, err) -> tuple[list, int]:
     runs = []
     for f in files:
         try:
-            run = logs.read_run(f)
-        except logs.LogError as exc:        # its message starts with the file's path
+            run = read_run(f)
+        except LogError as exc:        # its message starts with the file's path
             print(f"aoa-view: unreadable: {exc}", file=err)
             continue
         except OSError as exc:

@@ -127,16 +127,8 @@ def simulate(scenario: Scenario, planner: Planner, ukf: UKFParams, seed: int, ru
     heard = active.copy()
     heard[:, 0] = False
 
-    P = planner.plan_points
-    out = Trajectory(
-        run_index=runs.copy(), t=t,
-        truth=np.empty((N, K + 1, 3)), estimate=np.empty((N, K + 1, 3)),
-        covariance=np.empty((N, K + 1, 3, 3)), omega=np.empty((N, K + 1)),
-        bearings=np.full((N, K + 1, B), np.nan), heard=heard, beacons=beacons,
-        objective=np.empty((N, K + 1)), decision_time_s=np.empty((N, K + 1)),
-        plan=np.empty((N, K + 1, P, 2)), error=[None] * N,
-        failed_step=np.full(N, -1, dtype=int),
-    )
+    out = Trajectory.allocate(runs.copy(), t, n_beacons=B, plan_points=planner.plan_points)
+    out.heard[:], out.beacons[:] = heard, beacons
     out.truth[:, 0] = scenario.x0
     out.truth[:, 0, 2] = wrap(scenario.x0[2])
     mean = scenario.x0 + np.stack([d["initial_error"] for d in draws])

@@ -206,7 +206,7 @@ def run_batch(config: dict, cell_dir: str, runs: list[int]) -> list[tuple[int, d
     per-run seed streams make a run's result the same alone or in a batch).
     """
     from pipeline.config import build_planner, build_scenario, build_ukf
-    from pipeline.logs import write_run
+    from pipeline.log_writer import write_run
 
     runs = [int(r) for r in runs]
     faults = parse_faults(os.environ.get(FAULT_ENV))
@@ -298,7 +298,7 @@ def read_cell_json(cell_dir: Path) -> dict | None:
 def _run_file_ok(path: Path, run: int, config_hash: str) -> bool:
     """True for an intact, complete ``ok`` log of run ``run`` of the config ``config_hash``."""
     from pipeline.config import config_hash as _hash
-    from pipeline.logs import LogError, read_run
+    from pipeline.log_reader import LogError, read_run
 
     try:
         log = read_run(path)

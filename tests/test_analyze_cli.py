@@ -1,4 +1,4 @@
-"""aoa-analyze end to end on run files written with pipeline.logs.write_run, and the
+"""aoa-analyze end to end on run files written with pipeline.log_writer.write_run, and the
 baseline check. Expected numbers come from analysis.metrics applied to the very arrays
 that were written (an independent path around the MCAP round trip, loading and stacking).
 """
@@ -17,7 +17,8 @@ from analysis import metrics as M
 from analysis.load import find_cells, load_cell
 from aoa_ipp.model import ModelParams
 from aoa_ipp.ukf import UKFParams
-from pipeline.logs import run_file_name, write_run
+from pipeline.log_format import run_file_name
+from pipeline.log_writer import write_run
 
 ROOT = Path(__file__).resolve().parents[1]
 REQUIRED = ("scenario", "planner", "l", "m", "branch", "objective", "runs", "steps", "window_s",

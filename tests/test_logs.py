@@ -1,4 +1,4 @@
-"""pipeline.logs: the MCAP run log — round trip, format, damage, atomic writes.
+"""pipeline.log_format / log_writer / log_reader: the MCAP run log — round trip, format, damage, atomic writes.
 
 Oracles independent of the reader under test: the plain ``mcap`` readers (SeekingReader,
 NonSeekingReader, ``breakup_chunk``) with ``mcap_protobuf.decoder.DecoderFactory`` and the
@@ -9,6 +9,7 @@ from __future__ import annotations
 import io
 import json
 import math
+import os
 import re
 from pathlib import Path
 
@@ -24,7 +25,7 @@ from mcap_protobuf.decoder import DecoderFactory
 from aoa_ipp.model import ModelParams
 from aoa_ipp.trajectory import Trajectory
 from aoa_ipp.ukf import UKFParams
-from pipeline import logs
+from pipeline import log_format, log_reader, log_writer
 
 DOC = Path(__file__).resolve().parents[1] / "docs" / "LOG_FORMAT.md"
 MODEL = ModelParams(V=0.03, T=1.0, omega_max=0.1, q=(1e-4, 2e-4, 3e-4), sigma2=6.8e-6,
@@ -78,12 +79,12 @@ def write(path, row=None, **kw):
     K = len(row["t"]) - 1
     args = dict(config=config_for(K), seed=11, run_index=3, model=MODEL, ukf=UKF)
     args.update(kw)
-    return logs.write_run(path, row, **args)
+    return log_writer.write_run(path, row, **args)
 
 
 def assert_bitwise_equal(got: dict, want: dict, n=None):
-    assert set(got) == set(logs.ARRAY_KEYS)
-    for key in logs.ARRAY_KEYS:
+    assert set(got) == set(log_format.ARRAY_KEYS)
+    for key in log_format.ARRAY_KEYS:
         w = np.asarray(want[key])
         if n is not None:
             w = w[:n]
@@ -108,7 +109,7 @@ def written(tmp_path_factory):
 def test_round_trip_is_bit_exact(tmp_path, K, B, P):
     row = synthetic_row(K=K, B=B, P=P, seed=K + B)
     path = write(tmp_path / "run_0003.mcap", row)
-    log = logs.read_run(path)
+    log = log_reader.read_run(path)
     assert log.damage is None
     assert log.n_steps == K + 1 == log.expected_steps
     assert (log.run_index, log.seed, log.status, log.error) == (3, 11, "ok", None)
@@ -122,18 +123,18 @@ def test_round_trip_of_trajectory_rows_with_a_failed_run(tmp_path):
     rows = [synthetic_row(K=20, seed=s) for s in (1, 2)]
     for key in ("estimate", "covariance", "objective"):
         rows[1][key][13:] = np.nan          # what a filter fault leaves after failed_step
-    stack = {key: np.stack([r[key] for r in rows]) for key in logs.ARRAY_KEYS if key != "t"}
+    stack = {key: np.stack([r[key] for r in rows]) for key in log_format.ARRAY_KEYS if key != "t"}
     traj = Trajectory(run_index=np.array([5, 9]), t=rows[0]["t"], error=[None, "P not PD"],
                       failed_step=np.array([-1, 12]), **stack)
-    paths = logs.write_trajectory(tmp_path, traj, config=config_for(20), seed=11,
+    paths = log_writer.write_trajectory(tmp_path, traj, config=config_for(20), seed=11,
                                   model=MODEL, ukf=UKF)
     assert [p.name for p in paths] == ["run_0005.mcap", "run_0009.mcap"]
-    assert list(logs.iter_run_files(tmp_path)) == paths
+    assert list(log_format.iter_run_files(tmp_path)) == paths
     for i, path in enumerate(paths):
-        log = logs.read_run(path)
+        log = log_reader.read_run(path)
         assert log.run_index == traj.run_index[i] and log.damage is None
         assert_bitwise_equal(log.arrays, traj.run(i))
-    failed = logs.read_run(paths[1])
+    failed = log_reader.read_run(paths[1])
     assert (failed.status, failed.error, failed.failed_step) == ("failed", "P not PD", 12)
     with open(paths[1], "rb") as f:
         stats = SeekingReader(f).get_summary()
@@ -161,7 +162,7 @@ def test_metadata_record_holds_exactly_the_specified_keys(written):
         records = list(make_reader(f).iter_metadata())
     assert [r.name for r in records] == ["aoa_ipp.run"]
     meta = records[0].metadata
-    assert set(meta) == set(logs.METADATA_KEYS) == {
+    assert set(meta) == set(log_format.METADATA_KEYS) == {
         "format", "config", "seed", "run_index", "model", "status", "error", "n_steps",
         "failed_step"}
     assert all(isinstance(v, str) for v in meta.values())
@@ -175,7 +176,7 @@ def test_metadata_record_holds_exactly_the_specified_keys(written):
     assert model == {"V": 0.03, "T": 1.0, "q": [1e-4, 2e-4, 3e-4], "sigma2": 6.8e-6,
                      "sigma2_min": 3.04e-4, "omega_max": 0.1, "d_min": 0.1,
                      "alpha": 1.0, "beta": 2.0, "kappa": 0.0, "redraw": True}
-    assert logs.read_run(path).model == model
+    assert log_reader.read_run(path).model == model
 
 
 def test_plain_mcap_reader_decodes_every_topic_with_the_embedded_schemas(written):
@@ -197,8 +198,8 @@ def test_plain_mcap_reader_decodes_every_topic_with_the_embedded_schemas(written
             by_topic[channel.topic].append((message.log_time, decoded))
     assert all(len(v) == n for v in by_topic.values())
     for k, (log_time, step) in enumerate(by_topic["/aoa/step"]):
-        # The decoded class comes from the file's FileDescriptorSet, not from pipeline.logs.
-        assert type(step) is not logs.Step and type(step).DESCRIPTOR.full_name == "aoa_ipp.Step"
+        # The decoded class comes from the file's FileDescriptorSet, not from pipeline.log_format.
+        assert type(step) is not log_format.Step and type(step).DESCRIPTOR.full_name == "aoa_ipp.Step"
         assert log_time == round(row["t"][k] * 1e9) and step.k == k
         for name in ("t", "omega", "objective", "decision_time_s"):
             assert np.float64(getattr(step, name)).tobytes() == row[name][k].tobytes(), name
@@ -232,10 +233,10 @@ def test_chunks_are_zstd_and_several(written):
 
 def test_documented_proto_and_example_match_the_code(written, tmp_path, monkeypatch):
     text = DOC.read_text()
-    assert logs.step_proto_text() in text
+    assert log_format.step_proto_text() in text
     # The proto text lists exactly the fields of the runtime descriptor.
-    fields = [(f.name, f.number) for f in logs.Step.DESCRIPTOR.fields]
-    declared = re.findall(r"^\s+(?:repeated )?\w+ (\w+) = (\d+);", logs.step_proto_text(), re.M)
+    fields = [(f.name, f.number) for f in log_format.Step.DESCRIPTOR.fields]
+    declared = re.findall(r"^\s+(?:repeated )?\w+ (\w+) = (\d+);", log_format.step_proto_text(), re.M)
     assert fields == [(name, int(num)) for name, num in declared]
     # The 10-line reading example runs as written against a real file.
     example = re.search(r"```python\n(.*?)```", text, re.S).group(1)
@@ -273,8 +274,8 @@ def test_truncated_file_yields_the_steps_of_its_complete_chunks(written, tmp_pat
     bad.write_bytes(data[:cut])
     want = steps_before_failure(data[:cut])
     try:
-        log = logs.read_run(bad)
-    except logs.LogError as exc:
+        log = log_reader.read_run(bad)
+    except log_reader.LogError as exc:
         assert str(exc).startswith(str(bad)) and want == 0
         return
     assert log.damage is not None and "\n" not in log.damage
@@ -293,8 +294,8 @@ def test_truncation_anywhere_never_escapes_as_another_exception(written, tmp_pat
     for cut in list(range(0, 120, 7)) + list(range(120, len(data), 4999)):
         bad.write_bytes(data[:cut])
         try:
-            log = logs.read_run(bad)
-        except logs.LogError as exc:
+            log = log_reader.read_run(bad)
+        except log_reader.LogError as exc:
             assert str(exc).startswith(str(bad))
             continue
         assert log.damage and log.n_steps == steps_before_failure(data[:cut])
@@ -327,7 +328,7 @@ def test_corrupt_chunk_is_skipped_and_reported(written, tmp_path):
     data[third + 200] ^= 0x10                   # inside the third chunk's compressed data
     bad = tmp_path / "run_0003.mcap"
     bad.write_bytes(bytes(data))
-    log = logs.read_run(bad)
+    log = log_reader.read_run(bad)
     assert f"corrupt chunk at byte {third}" in log.damage
     assert "data section CRC mismatch" in log.damage
     assert log.n_steps == chunks[0][1] + chunks[1][1]
@@ -347,8 +348,8 @@ def test_every_flipped_bit_is_detected_and_recovered_steps_are_exact(written, tm
         flipped[pos] ^= 1 << int(rng.integers(8))
         bad.write_bytes(bytes(flipped))
         try:
-            log = logs.read_run(bad)
-        except logs.LogError as exc:
+            log = log_reader.read_run(bad)
+        except log_reader.LogError as exc:
             assert str(exc).startswith(str(bad)) and "\n" not in str(exc)
             outcomes.add("LogError")
             continue
@@ -362,22 +363,22 @@ def test_every_flipped_bit_is_detected_and_recovered_steps_are_exact(written, tm
 def test_empty_file(tmp_path):
     bad = tmp_path / "run_0000.mcap"
     bad.write_bytes(b"")
-    with pytest.raises(logs.LogError, match=r"empty file") as info:
-        logs.read_run(bad)
+    with pytest.raises(log_reader.LogError, match=r"empty file") as info:
+        log_reader.read_run(bad)
     assert str(info.value).startswith(str(bad))
 
 
 def test_non_mcap_file(tmp_path):
     bad = tmp_path / "run_0000.mcap"
     bad.write_text('{"format": "aoa_ipp.run/1"}\n')
-    with pytest.raises(logs.LogError, match=r"not an MCAP file") as info:
-        logs.read_run(bad)
+    with pytest.raises(log_reader.LogError, match=r"not an MCAP file") as info:
+        log_reader.read_run(bad)
     assert str(info.value).startswith(str(bad))
 
 
 def test_missing_file_is_a_log_error(tmp_path):
-    with pytest.raises(logs.LogError, match="cannot read"):
-        logs.read_run(tmp_path / "run_0000.mcap")
+    with pytest.raises(log_reader.LogError, match="cannot read"):
+        log_reader.read_run(tmp_path / "run_0000.mcap")
 
 
 def plain_mcap(path, metadata: bool, step_channel: bool):
@@ -398,26 +399,26 @@ def plain_mcap(path, metadata: bool, step_channel: bool):
 def test_mcap_without_run_metadata(tmp_path):
     bad = tmp_path / "run_0000.mcap"
     plain_mcap(bad, metadata=False, step_channel=True)
-    with pytest.raises(logs.LogError, match=r"no aoa_ipp\.run metadata") as info:
-        logs.read_run(bad)
+    with pytest.raises(log_reader.LogError, match=r"no aoa_ipp\.run metadata") as info:
+        log_reader.read_run(bad)
     assert str(info.value).startswith(str(bad))
 
 
 def test_mcap_without_step_topic(tmp_path):
     bad = tmp_path / "run_0000.mcap"
     plain_mcap(bad, metadata=True, step_channel=False)
-    with pytest.raises(logs.LogError, match=r"no /aoa/step channel") as info:
-        logs.read_run(bad)
+    with pytest.raises(log_reader.LogError, match=r"no /aoa/step channel") as info:
+        log_reader.read_run(bad)
     assert str(info.value).startswith(str(bad))
 
 
 def test_intact_but_short_ok_run_is_flagged(tmp_path):
     row = synthetic_row(K=10)
     path = write(tmp_path / "run_0000.mcap", row, config=config_for(K=20))
-    log = logs.read_run(path)
+    log = log_reader.read_run(path)
     assert log.n_steps == 11 and log.expected_steps == 21
     assert log.damage == "intact file holds 11 steps, the config expects 21"
-    failed = logs.read_run(write(tmp_path / "run_0001.mcap", row, config=config_for(K=20),
+    failed = log_reader.read_run(write(tmp_path / "run_0001.mcap", row, config=config_for(K=20),
                                  status="failed", error="boom", failed_step=10))
     assert failed.damage is None and failed.status == "failed"
 
@@ -430,7 +431,7 @@ def test_iter_run_files_lists_runs_in_order_and_never_parts(tmp_path):
                  "run_0003.mcap.part", "other.mcap", "run_x.mcap", "run_0004.mcap.bak"):
         (tmp_path / name).write_bytes(b"")
     (tmp_path / "run_0005.mcap").mkdir()
-    assert [p.name for p in logs.iter_run_files(tmp_path)] == [
+    assert [p.name for p in log_format.iter_run_files(tmp_path)] == [
         "run_0000.mcap", "run_0002.mcap", "run_0010.mcap"]
 
 
@@ -445,7 +446,7 @@ def test_atomic_write_leaves_no_part_and_a_failed_write_keeps_the_old_file(tmp_p
         raise OSError(5, "Input/output error")
 
     # A fault injected below the code under test: the disk fails at fsync.
-    monkeypatch.setattr(logs.os, "fsync", disk_failure)
+    monkeypatch.setattr(os, "fsync", disk_failure)
     with pytest.raises(OSError):
         write(path, synthetic_row(K=30, seed=9))
     monkeypatch.undo()
@@ -458,8 +459,8 @@ def test_a_crashed_write_looks_like_a_truncated_part(written, tmp_path):
     path, row = written
     part = tmp_path / "run_0003.mcap.part"
     part.write_bytes(path.read_bytes()[: len(path.read_bytes()) // 2])
-    assert list(logs.iter_run_files(tmp_path)) == []
-    log = logs.read_run(part)
+    assert list(log_format.iter_run_files(tmp_path)) == []
+    log = log_reader.read_run(part)
     assert "truncated" in log.damage and 0 < log.n_steps < 501
 
 
@@ -478,14 +479,14 @@ def test_step_messages_equal_ignores_timing_only(tmp_path):
     other["decision_time_s"] = other["decision_time_s"] * 3.0
     b = write(tmp_path / "b" / "run_0000.mcap", other,
               config={**config_for(40), "runner": {"workers": 2}})
-    assert logs.step_messages_equal(a, b)
-    assert not logs.step_messages_equal(a, b, ignore=())
-    assert logs.step_differences(a, b, ignore=()) == ["decision_time_s"]
+    assert log_reader.step_messages_equal(a, b)
+    assert not log_reader.step_messages_equal(a, b, ignore=())
+    assert log_reader.step_differences(a, b, ignore=()) == ["decision_time_s"]
     flipped = {key: value.copy() for key, value in row.items()}
     flipped["omega"][17] = np.nextafter(flipped["omega"][17], 1.0)
     c = write(tmp_path / "c" / "run_0000.mcap", flipped)
-    assert logs.step_differences(logs.read_run(a), c) == ["omega"]
-    assert "decision_time_s" not in logs.step_arrays(a)
+    assert log_reader.step_differences(log_reader.read_run(a), c) == ["omega"]
+    assert "decision_time_s" not in log_reader.step_arrays(a)
     signed = {key: value.copy() for key, value in row.items()}
     signed["omega"][2] = -0.0                 # equal as numbers, not as bits
-    assert not logs.step_messages_equal(a, write(tmp_path / "d" / "run_0000.mcap", signed))
+    assert not log_reader.step_messages_equal(a, write(tmp_path / "d" / "run_0000.mcap", signed))

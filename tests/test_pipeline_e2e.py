@@ -24,7 +24,8 @@ from aoa_ipp.angles import wrap
 import pytest
 
 from pipeline.config import config_hash
-from pipeline.logs import METADATA_KEYS, Step, read_run, step_messages_equal
+from pipeline.log_format import METADATA_KEYS, Step
+from pipeline.log_reader import read_run, step_messages_equal
 from pipeline.runner import CELL_FORMAT, FAULT_ENV, run_file_name
 
 TINY = ["scenario.duration=20", "scenario.window_s=10", "planner.l=1"]  # LSLA is the default

@@ -285,11 +285,11 @@ def test_missing_path_exits_nonzero(tmp_path, capsys):
 
 
 # ------------------------------------------------------------------------------------------
-# real MCAP files through pipeline.logs and the command line
+# real MCAP files through pipeline.log_writer / log_reader and the command line
 
 def write_mcap(path, run, K=K):
     from aoa_ipp.ukf import UKFParams
-    from pipeline.logs import write_run
+    from pipeline.log_writer import write_run
 
     config = {"scenario": {"P0": run.config["scenario"]["P0"], "T": 1.0, "duration": float(K)}}
     return write_run(path, run.arrays, config=config, seed=0, run_index=run.run_index,
@@ -341,7 +341,7 @@ def test_cell_overlays_runs_and_reports_damage(cell, tmp_path, capsys):
         "run_0000", "run_0001", "run_0002"}
     for i in (0, 1):
         assert len(data[f"/series/nees/run_{i:04d}"]["rows"]) == K + 1
-    from pipeline.logs import read_run
+    from pipeline.log_reader import read_run
     recovered = read_run(cell / "run_0002.mcap").n_steps
     assert 0 < recovered < 401
     assert len(data["/series/nees/run_0002"]["rows"]) == recovered

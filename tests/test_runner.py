@@ -16,7 +16,8 @@ import pytest
 
 from aoa_ipp.simulate import simulate
 from pipeline.config import build_planner, build_scenario, build_ukf, config_hash, resolve
-from pipeline.logs import TIMING_FIELDS, read_run, step_messages_equal
+from pipeline.log_format import TIMING_FIELDS
+from pipeline.log_reader import read_run, step_messages_equal
 from pipeline.runner import (CELL_FORMAT, FAULT_ENV, MP_START_METHOD, CellConflict, Progress,
                              Session, batches, check_runner, parse_faults, plan_cell, run_cell,
                              run_file_name, write_json_atomic)
@@ -70,10 +71,10 @@ def test_batches_are_aligned_blocks_of_consecutive_runs(size):
 
 
 def test_run_file_names_agree_with_the_log_module():
-    from pipeline import logs
+    from pipeline import log_format
 
-    assert [run_file_name(r) for r in (0, 7, 123, 12345)] == [logs.run_file_name(r)
-                                                              for r in (0, 7, 123, 12345)]
+    runs = (0, 7, 123, 12345)
+    assert [run_file_name(r) for r in runs] == [log_format.run_file_name(r) for r in runs]
     assert run_file_name(7) == "run_0007.mcap"
 
 

@@ -17,7 +17,8 @@ import sys
 import time
 from pathlib import Path
 
-from pipeline.logs import run_file_name, step_messages_equal
+from pipeline.log_format import run_file_name
+from pipeline.log_reader import step_messages_equal
 from pipeline.runner import FAULT_ENV
 
 #: The tiny cell every test uses: scenario s1 shortened to 20 s, LSLA l=1 (the default).

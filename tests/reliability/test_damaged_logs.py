@@ -24,7 +24,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from pipeline.logs import LogError, read_run, run_file_name, step_messages_equal
+from pipeline.log_format import run_file_name
+from pipeline.log_reader import LogError, read_run, step_messages_equal
 
 from ._util import (RUNS, analyze, clean_env, copy_cell, metrics, resolved_config, run_main,
                     script)

@@ -2,7 +2,7 @@
 
 The sweep is the suite's tiny one (scenario s1 at 20 s, LSLA l=1, m = 3 and 4, 6 runs per
 cell). Oracles: the uninterrupted sweep (``reference_sweep``) — after resuming, every run's
-step messages (``pipeline.logs.step_messages_equal``) and every cell's ``metrics.json``
+step messages (``pipeline.log_reader.step_messages_equal``) and every cell's ``metrics.json``
 (``aoa-analyze``, timing fields aside) equal it; the cell records (sessions' kept/computed
 counts add up to each run computed once, plus the runs that were in flight at the kill);
 file identities (inode, mtime, size) of the runs that were complete at the kill.
@@ -30,7 +30,8 @@ import shutil
 
 import pytest
 
-from pipeline.logs import iter_run_files, read_run, run_file_name
+from pipeline.log_format import iter_run_files, run_file_name
+from pipeline.log_reader import read_run
 from pipeline.runner import FAULT_ENV
 
 from ._util import (CELL_NAMES, RUNS, SWEEP, aoa_run, analyze, clean_env, identities,

@@ -2,7 +2,7 @@
 
 Each case is a tiny cell (4 runs, 20 s) run through the real pipeline in-process —
 :func:`pipeline.runner.run_cell` on a spawn pool for what a config can express, or
-:func:`aoa_ipp.simulate.simulate` + :func:`pipeline.logs.write_trajectory` for what the
+:func:`aoa_ipp.simulate.simulate` + :func:`pipeline.log_writer.write_trajectory` for what the
 config refuses (two beacons at one point) — then analysed (``analysis.cli.analyze_cell``)
 and all the cells together as a sweep (``aoa-analyze`` main: summary.csv and Tables 2-3).
 Oracles and invariants:
@@ -27,7 +27,9 @@ import pytest
 from aoa_ipp.beacons import StationaryBeacons
 from aoa_ipp.simulate import simulate
 from pipeline.config import build_planner, build_scenario, build_ukf
-from pipeline.logs import read_run, run_file_name, write_trajectory
+from pipeline.log_format import run_file_name
+from pipeline.log_reader import read_run
+from pipeline.log_writer import write_trajectory
 from pipeline.runner import run_cell
 
 from ._util import analyze, metrics, resolved_config
