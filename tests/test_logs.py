@@ -11,6 +11,9 @@ import json
 import math
 import os
 import re
+import subprocess
+import sys
+import types
 from pathlib import Path
 
 import numpy as np
@@ -27,7 +30,9 @@ from aoa_ipp.trajectory import Trajectory
 from aoa_ipp.ukf import UKFParams
 from pipeline import log_format, log_reader, log_writer
 
-DOC = Path(__file__).resolve().parents[1] / "docs" / "LOG_FORMAT.md"
+ROOT = Path(__file__).resolve().parents[1]
+DOC = ROOT / "docs" / "LOG_FORMAT.md"
+DATA = ROOT / "tests" / "data"
 MODEL = ModelParams(V=0.03, T=1.0, omega_max=0.1, q=(1e-4, 2e-4, 3e-4), sigma2=6.8e-6,
                     sigma2_min=3.04e-4, d_min=0.1)
 UKF = UKFParams(alpha=1.0, beta=2.0, kappa=0.0, redraw=True)
@@ -236,7 +241,8 @@ def test_documented_proto_and_example_match_the_code(written, tmp_path, monkeypa
     assert log_format.step_proto_text() in text
     # The proto text lists exactly the fields of the runtime descriptor.
     fields = [(f.name, f.number) for f in log_format.Step.DESCRIPTOR.fields]
-    declared = re.findall(r"^\s+(?:repeated )?\w+ (\w+) = (\d+);", log_format.step_proto_text(), re.M)
+    declared = re.findall(r"^\s+(?:repeated )?\w+ (\w+) = (\d+);", log_format.step_proto_text(),
+                          re.M)
     assert fields == [(name, int(num)) for name, num in declared]
     # The 10-line reading example runs as written against a real file.
     example = re.search(r"```python\n(.*?)```", text, re.S).group(1)
@@ -248,6 +254,82 @@ def test_documented_proto_and_example_match_the_code(written, tmp_path, monkeypa
     exec(compile(example, str(DOC), "exec"), scope)
     np.testing.assert_array_equal(scope["P"], row["covariance"])
     assert scope["config"] == config_for(500)
+
+
+def test_documented_field_table_is_the_generated_one():
+    lines = DOC.read_text().splitlines()
+    section = lines.index("## `aoa_ipp.Step`")
+    start = next(i for i in range(section, len(lines)) if lines[i].startswith("|"))
+    end = next(i for i in range(start, len(lines)) if not lines[i].startswith("|"))
+    assert "\n".join(lines[start:end]) + "\n" == log_format.field_table_markdown()
+    printed = subprocess.run([sys.executable, "-m", "pipeline.log_format", "--markdown"],
+                             cwd=ROOT, capture_output=True, text=True, check=True).stdout
+    assert printed == log_format.field_table_markdown()
+
+
+# ------------------------------------------------------------------ golden files
+# tests/data/golden_run_000{1,3}.mcap were written by pipeline.logs.write_run at commit
+# 364334c, before the field declaration existed: run 3 from synthetic_row(K=30, B=3, P=3,
+# seed=2024) with its estimate NaN from step 25 on, status "failed" at step 25; run 1 from
+# synthetic_row(K=5, B=1, P=0, seed=7) without the Foxglove topics.
+GOLDEN = [DATA / "golden_run_0001.mcap", DATA / "golden_run_0003.mcap"]
+
+
+def plain_records(path):
+    """Oracle: the metadata records and every message (topic, log time, publish time,
+    sequence, bytes) in file order, through mcap's own reader."""
+    with open(path, "rb") as f:
+        reader = make_reader(f, validate_crcs=True)
+        meta = {m.name: dict(m.metadata) for m in reader.iter_metadata()}
+        messages = [(ch.topic, m.log_time, m.publish_time, m.sequence, bytes(m.data))
+                    for _, ch, m in reader.iter_messages(log_time_order=False)]
+    return meta, messages
+
+
+def plain_step_arrays(path):
+    """Oracle: the /aoa/step messages decoded with the file's schema, shaped by hand."""
+    with open(path, "rb") as f:
+        reader = make_reader(f, decoder_factories=[DecoderFactory()])
+        steps = [m.decoded_message for m in reader.iter_decoded_messages(topics=["/aoa/step"])]
+    n, B, P = len(steps), len(steps[0].heard), len(steps[0].plan) // 2
+    assert [s.k for s in steps] == list(range(n))
+
+    def col(name, *shape, dtype=np.float64):
+        return np.array([getattr(s, name) for s in steps], dtype=dtype).reshape(n, *shape)
+
+    return {"t": col("t"), "truth": col("truth", 3), "estimate": col("estimate", 3),
+            "covariance": col("covariance", 3, 3), "omega": col("omega"),
+            "bearings": col("bearings", B), "heard": col("heard", B, dtype=bool),
+            "beacons": col("beacons", B, 2), "objective": col("objective"),
+            "decision_time_s": col("decision_time_s"), "plan": col("plan", P, 2)}
+
+
+@pytest.mark.parametrize("path", GOLDEN, ids=lambda p: p.name)
+def test_golden_file_of_the_previous_writer_reads(path):
+    meta = plain_records(path)[0]["aoa_ipp.run"]
+    log = log_reader.read_run(path)
+    assert log.damage is None and log.n_steps == int(meta["n_steps"])
+    assert (log.run_index, log.seed, log.status, log.failed_step) == (
+        int(meta["run_index"]), int(meta["seed"]), meta["status"], int(meta["failed_step"]))
+    assert_bitwise_equal(log.arrays, plain_step_arrays(path))
+
+
+@pytest.mark.parametrize("path", GOLDEN, ids=lambda p: p.name)
+def test_writer_reproduces_the_golden_messages_byte_for_byte(path, tmp_path):
+    meta, messages = plain_records(path)
+    run = meta["aoa_ipp.run"]
+    model = types.SimpleNamespace(**json.loads(run["model"]))  # ModelParams and UKFParams keys
+    extras = any(topic != "/aoa/step" for topic, *_ in messages)
+    again = log_writer.write_run(
+        tmp_path / path.name, plain_step_arrays(path), config=json.loads(run["config"]),
+        seed=int(run["seed"]), run_index=int(run["run_index"]), model=model, ukf=model,
+        status=run["status"], error=run["error"] or None, failed_step=int(run["failed_step"]),
+        extras=extras)
+    new_meta, new_messages = plain_records(again)
+    assert new_meta == meta
+    steps = [m for m in messages if m[0] == "/aoa/step"]
+    assert [m for m in new_messages if m[0] == "/aoa/step"] == steps and len(steps) > 1
+    assert new_messages == messages
 
 
 # ---------------------------------------------------------------------------- damage

@@ -273,6 +273,29 @@ def test_runs_are_overlaid(tmp_path):
     assert len(colours) == 3
 
 
+def test_a_declared_per_step_scalar_gets_its_time_series(tmp_path):
+    from aoa_ipp.trajectory import STEP_FIELDS, STEPS, StepField
+
+    extra = StepField("extra_score", (STEPS,), "float64", "–", "a float per step",
+                      max(f.number for f in STEP_FIELDS) + 1, "double")
+    fields = STEP_FIELDS + (extra,)
+    run = synthetic_run(run_index=3)
+    run.arrays["extra_score"] = np.where(np.arange(K + 1) > 0, np.arange(K + 1) ** 2.0, np.nan)
+    rec = rr.RecordingStream("aoa_ipp_test", make_default=False)
+    rec.save(tmp_path / "extra.rrd", default_blueprint=rv.make_blueprint(fields))
+    rv.log_runs([run], rec, fields)
+    rec.flush()
+    rec.disconnect()
+    steps, val = series(read_back(tmp_path / "extra.rrd"), "/series/extra_score/run_0003")
+    assert steps.tolist() == list(range(1, K + 1))          # the NaN at k = 0 is not drawn
+    np.testing.assert_array_equal(val, np.arange(1, K + 1) ** 2.0)
+    assert ("extra_score", "extra_score") in rv.series_views(fields)
+    assert "extra_score" not in dict(rv.series_views())
+    # every per-step scalar run field of the declaration has a view; bool fields do not
+    assert [key for key, _ in rv.series_views()][len(rv.DERIVED_SERIES):] == [
+        "omega", "objective", "decision_time_s"]
+
+
 def test_analytics_are_off_for_the_process():
     assert os.environ["RERUN_ANALYTICS"] == "0"
 

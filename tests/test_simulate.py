@@ -7,9 +7,11 @@ from aoa_ipp.model import ModelParams
 from aoa_ipp.objectives import det3
 from aoa_ipp.planners import make_planner
 from aoa_ipp.simulate import Scenario, run_streams, simulate
+from aoa_ipp.trajectory import RUN_ARRAYS
 from aoa_ipp.ukf import UKFParams
 
-ARRAYS = ("truth", "estimate", "covariance", "omega", "bearings", "heard", "beacons", "objective", "plan")
+# Every per-run array except the wall-clock timing.
+ARRAYS = tuple(name for name in RUN_ARRAYS if name != "decision_time_s")
 
 
 def scenario_s1(duration=60.0, loss=()):
