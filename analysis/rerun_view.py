@@ -173,8 +173,10 @@ def objective_series(run, objective):
 
 
 #: Per-step scalar fields plotted through a function ``(run, values) -> (values, is_log10)``
-#: instead of as logged.
-SERIES_TRANSFORMS = {"objective": objective_series}
+#: instead of as logged: name -> (function, view title).
+SERIES_TRANSFORMS = {
+    "objective": (objective_series, "objective of the chosen branch (log10 unless <= 0)"),
+}
 
 
 def series_fields(fields=STEP_FIELDS) -> list[StepField]:
@@ -184,13 +186,14 @@ def series_fields(fields=STEP_FIELDS) -> list[StepField]:
 
 def series_views(fields=STEP_FIELDS) -> list[tuple[str, str]]:
     """(entity under ``series/``, view title) of every time-series view: the derived series,
-    then one per :func:`series_fields` entry, titled by its name and unit."""
+    then one per :func:`series_fields` entry, titled by its name and unit (or by its entry
+    in :data:`SERIES_TRANSFORMS`)."""
     views = list(DERIVED_SERIES)
     for f in series_fields(fields):
-        unit = "" if f.unit == "–" else f.unit
         if f.name in SERIES_TRANSFORMS:
-            unit = ", ".join(filter(None, [unit, "log10 where positive"]))
-        views.append((f.name, f"{f.name} ({unit})" if unit else f.name))
+            views.append((f.name, SERIES_TRANSFORMS[f.name][1]))
+        else:
+            views.append((f.name, f.name if f.unit == "–" else f"{f.name} ({f.unit})"))
     return views
 
 
@@ -368,7 +371,7 @@ def log_run(run, rec: rr.RecordingStream, color, *, notes: list[str] | None = No
     for f in series_fields(fields):
         if f.name not in a:
             continue
-        transform = SERIES_TRANSFORMS.get(f.name)
+        transform = SERIES_TRANSFORMS.get(f.name, (None,))[0]
         values, log = (a[f.name], False) if transform is None else transform(run, a[f.name])
         _send_scalars(rec, f"series/{f.name}/{name}", steps, t, values, color,
                       f"{label} log10" if log else label)
