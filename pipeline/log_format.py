@@ -10,7 +10,8 @@ One run is one MCAP file ``run_NNNN.mcap`` (public description in ``docs/LOG_FOR
 
 The ``aoa_ipp.Step`` type is built at run time from a ``FileDescriptorProto`` derived from
 the field declaration (no protoc step); so are the ``.proto`` text and the field table of
-``docs/LOG_FORMAT.md``, which ``python -m pipeline.log_format --markdown`` prints.
+``docs/LOG_FORMAT.md``, which ``python -m pipeline.log_format --update-doc`` rewrites
+(``--markdown`` and ``--proto`` print them).
 Writing is :mod:`pipeline.log_writer`, reading and salvage :mod:`pipeline.log_reader`.
 """
 from __future__ import annotations
@@ -24,6 +25,7 @@ from pathlib import Path
 from google.protobuf import descriptor_pb2, descriptor_pool, message_factory
 
 from aoa_ipp.trajectory import STEP_FIELDS, StepField, logged_arrays
+from pipeline.atomic import atomic_write
 
 FORMAT = "aoa_ipp.run/1"
 METADATA_NAME = "aoa_ipp.run"
@@ -119,6 +121,26 @@ def field_table_markdown(fields: Iterable[StepField] = STEP_FIELDS) -> str:
     return "\n".join(rows) + "\n"
 
 
+#: The document whose ``aoa_ipp.Step`` table and ``.proto`` block are generated.
+LOG_FORMAT_DOC = Path(__file__).resolve().parents[1] / "docs" / "LOG_FORMAT.md"
+_DOC_SECTION = "## `aoa_ipp.Step`"
+
+
+def update_document(text: str, fields: Iterable[StepField] = STEP_FIELDS) -> str:
+    """``docs/LOG_FORMAT.md`` text with the field table (the first table after the
+    ``aoa_ipp.Step`` heading) and the ``proto`` code block regenerated."""
+    fields = tuple(fields)
+    lines = text.splitlines(keepends=True)
+    section = lines.index(_DOC_SECTION + "\n")
+    start = next(i for i in range(section, len(lines)) if lines[i].startswith("|"))
+    end = next(i for i in range(start, len(lines)) if not lines[i].startswith("|"))
+    lines[start:end] = [field_table_markdown(fields)]
+    text = "".join(lines)
+    head = text.index("```proto\n") + len("```proto\n")
+    tail = text.index("```", head)
+    return text[:head] + step_proto_text(fields) + text[tail:]
+
+
 def run_file_name(run_index: int) -> str:
     """File name of run ``run_index`` inside a cell directory: ``run_0007.mcap``."""
     return f"run_{int(run_index):04d}.mcap"
@@ -140,7 +162,7 @@ def iter_run_files(directory) -> Iterator[Path]:
 
 
 def main(argv: list[str] | None = None) -> int:
-    """``python -m pipeline.log_format --markdown | --proto``."""
+    """``python -m pipeline.log_format --markdown | --proto | --update-doc [PATH]``."""
     parser = argparse.ArgumentParser(
         prog="python -m pipeline.log_format",
         description="Print the aoa_ipp.Step field table or .proto text of docs/LOG_FORMAT.md, "
@@ -148,7 +170,15 @@ def main(argv: list[str] | None = None) -> int:
     what = parser.add_mutually_exclusive_group(required=True)
     what.add_argument("--markdown", action="store_true", help="the aoa_ipp.Step field table")
     what.add_argument("--proto", action="store_true", help="the .proto text of aoa_ipp.Step")
+    what.add_argument("--update-doc", nargs="?", const=LOG_FORMAT_DOC, type=Path,
+                      metavar="PATH", help="regenerate both in PATH (default: "
+                                           "docs/LOG_FORMAT.md of this checkout)")
     args = parser.parse_args(argv)
+    if args.update_doc is not None:
+        text = args.update_doc.read_text(encoding="utf-8")
+        with atomic_write(args.update_doc, "w", encoding="utf-8") as f:
+            f.write(update_document(text))
+        return 0
     print(field_table_markdown() if args.markdown else step_proto_text(), end="")
     return 0
 

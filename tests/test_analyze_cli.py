@@ -19,6 +19,7 @@ from aoa_ipp.model import ModelParams
 from aoa_ipp.ukf import UKFParams
 from pipeline.log_format import run_file_name
 from pipeline.log_writer import write_run
+from tests._step_arrays import with_every_field
 
 ROOT = Path(__file__).resolve().parents[1]
 REQUIRED = ("scenario", "planner", "l", "m", "branch", "objective", "runs", "steps", "window_s",
@@ -70,6 +71,7 @@ def make_cell(d: Path, runs=14, K=300, l=1, m=3, seed=0):
                       heard=heard, beacons=np.broadcast_to(BEACONS, (K + 1, 3, 2)).copy(),
                       objective=np.linalg.det(P), decision_time_s=rng.uniform(1e-3, 3e-3, K + 1),
                       plan=np.zeros((K + 1, l, 2)))
+        with_every_field(arrays, r)
         write_run(d / run_file_name(r), arrays, config=cfg, seed=seed, run_index=r,
                   model=ModelParams(), ukf=UKFParams(), extras=False)
         written.append(arrays)

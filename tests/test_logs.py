@@ -26,9 +26,10 @@ from mcap.writer import Writer
 from mcap_protobuf.decoder import DecoderFactory
 
 from aoa_ipp.model import ModelParams
-from aoa_ipp.trajectory import Trajectory
+from aoa_ipp.trajectory import STEP_FIELDS, Trajectory
 from aoa_ipp.ukf import UKFParams
 from pipeline import log_format, log_reader, log_writer
+from tests._step_arrays import with_every_field
 
 ROOT = Path(__file__).resolve().parents[1]
 DOC = ROOT / "docs" / "LOG_FORMAT.md"
@@ -67,7 +68,7 @@ def synthetic_row(K=500, B=3, P=3, seed=0):
         row["objective"][3] = np.nan
         row["truth"][4, 0] = 5e-324          # subnormal
         row["estimate"][5, 1] = -1.7976931348623157e308
-    return row
+    return with_every_field(row, seed)
 
 
 def config_for(K=500, T=1.0):
@@ -87,14 +88,17 @@ def write(path, row=None, **kw):
     return log_writer.write_run(path, row, **args)
 
 
-def assert_bitwise_equal(got: dict, want: dict, n=None):
-    assert set(got) == set(log_format.ARRAY_KEYS)
-    for key in log_format.ARRAY_KEYS:
+DTYPES = {f.name: np.dtype(f.dtype) for f in STEP_FIELDS}
+
+
+def assert_bitwise_equal(got: dict, want: dict, n=None, keys=log_format.ARRAY_KEYS):
+    assert set(got) == set(keys)
+    for key in keys:
         w = np.asarray(want[key])
         if n is not None:
             w = w[:n]
         g = got[key]
-        assert g.dtype == (bool if key == "heard" else np.float64), key
+        assert g.dtype == DTYPES[key], key
         assert g.shape == w.shape, key
         assert g.tobytes() == np.ascontiguousarray(w, dtype=g.dtype).tobytes(), key
 
@@ -261,10 +265,24 @@ def test_documented_field_table_is_the_generated_one():
     section = lines.index("## `aoa_ipp.Step`")
     start = next(i for i in range(section, len(lines)) if lines[i].startswith("|"))
     end = next(i for i in range(start, len(lines)) if not lines[i].startswith("|"))
-    assert "\n".join(lines[start:end]) + "\n" == log_format.field_table_markdown()
+    assert "\n".join(lines[start:end]) + "\n" == log_format.field_table_markdown(), \
+        "docs/LOG_FORMAT.md is stale: run python -m pipeline.log_format --update-doc"
     printed = subprocess.run([sys.executable, "-m", "pipeline.log_format", "--markdown"],
                              cwd=ROOT, capture_output=True, text=True, check=True).stdout
     assert printed == log_format.field_table_markdown()
+
+
+def test_update_doc_regenerates_a_stale_table_and_proto_text(tmp_path):
+    text = DOC.read_text()
+    stale = (text.replace("| `heard` | 8 | repeated bool |", "| `heard` | 8 | bool |")
+             .replace("  repeated double plan = 12;", "  repeated double plan = 21;"))
+    assert stale != text
+    doc = tmp_path / "LOG_FORMAT.md"
+    doc.write_text(stale)
+    subprocess.run([sys.executable, "-m", "pipeline.log_format", "--update-doc", str(doc)],
+                   cwd=ROOT, check=True)
+    assert doc.read_text() == text
+    assert log_format.update_document(text) == text
 
 
 # ------------------------------------------------------------------ golden files
@@ -273,6 +291,9 @@ def test_documented_field_table_is_the_generated_one():
 # seed=2024) with its estimate NaN from step 25 on, status "failed" at step 25; run 1 from
 # synthetic_row(K=5, B=1, P=0, seed=7) without the Foxglove topics.
 GOLDEN = [DATA / "golden_run_0001.mcap", DATA / "golden_run_0003.mcap"]
+#: The arrays of a golden file: the fields of the format when the files were written.
+GOLDEN_ARRAYS = ("t", "truth", "estimate", "covariance", "omega", "bearings", "heard",
+                 "beacons", "objective", "decision_time_s", "plan")
 
 
 def plain_records(path):
@@ -311,7 +332,8 @@ def test_golden_file_of_the_previous_writer_reads(path):
     assert log.damage is None and log.n_steps == int(meta["n_steps"])
     assert (log.run_index, log.seed, log.status, log.failed_step) == (
         int(meta["run_index"]), int(meta["seed"]), meta["status"], int(meta["failed_step"]))
-    assert_bitwise_equal(log.arrays, plain_step_arrays(path))
+    # a field declared since then is absent, not invented
+    assert_bitwise_equal(log.arrays, plain_step_arrays(path), keys=GOLDEN_ARRAYS)
 
 
 @pytest.mark.parametrize("path", GOLDEN, ids=lambda p: p.name)
@@ -320,11 +342,13 @@ def test_writer_reproduces_the_golden_messages_byte_for_byte(path, tmp_path):
     run = meta["aoa_ipp.run"]
     model = types.SimpleNamespace(**json.loads(run["model"]))  # ModelParams and UKFParams keys
     extras = any(topic != "/aoa/step" for topic, *_ in messages)
+    # the messages of the fields the file holds are what today's writer sends
+    fields = [f for f in STEP_FIELDS if f.name in ("k",) + GOLDEN_ARRAYS]
     again = log_writer.write_run(
         tmp_path / path.name, plain_step_arrays(path), config=json.loads(run["config"]),
         seed=int(run["seed"]), run_index=int(run["run_index"]), model=model, ukf=model,
         status=run["status"], error=run["error"] or None, failed_step=int(run["failed_step"]),
-        extras=extras)
+        extras=extras, fields=fields)
     new_meta, new_messages = plain_records(again)
     assert new_meta == meta
     steps = [m for m in messages if m[0] == "/aoa/step"]

@@ -24,7 +24,7 @@ from aoa_ipp.angles import wrap
 import pytest
 
 from pipeline.build import config_hash
-from pipeline.log_format import METADATA_KEYS, Step
+from pipeline.log_format import ARRAY_KEYS, METADATA_KEYS, Step
 from pipeline.log_reader import read_run, step_messages_equal
 from pipeline.runner import CELL_FORMAT, FAULT_ENV, run_file_name
 
@@ -124,10 +124,12 @@ def test_multirun_sweep_writes_complete_cells(tmp_path):
             assert (log.run_index, log.seed, log.config) == (r, 0, cfg)
             assert config_hash(log.config) == rec["config_hash"]
             a = log.arrays
-            assert {k: v.shape for k, v in a.items()} == {
-                "t": (K1,), "truth": (K1, 3), "estimate": (K1, 3), "covariance": (K1, 3, 3),
-                "omega": (K1,), "bearings": (K1, 3), "heard": (K1, 3), "beacons": (K1, 3, 2),
-                "objective": (K1,), "decision_time_s": (K1,), "plan": (K1, 1, 2)}
+            assert list(a) == list(ARRAY_KEYS)
+            shapes = {"t": (K1,), "truth": (K1, 3), "estimate": (K1, 3),
+                      "covariance": (K1, 3, 3), "omega": (K1,), "bearings": (K1, 3),
+                      "heard": (K1, 3), "beacons": (K1, 3, 2), "objective": (K1,),
+                      "decision_time_s": (K1,), "plan": (K1, 1, 2)}
+            assert {k: a[k].shape for k in shapes} == shapes
             assert a["heard"].dtype == bool
             np.testing.assert_array_equal(a["t"], np.arange(K1) * s["T"])
             np.testing.assert_array_equal(a["truth"][0], [*s["x0"][:2], wrap(s["x0"][2])])

@@ -20,6 +20,8 @@ from rerun.chunk import RrdReader  # noqa: E402
 
 from analysis import rerun_view as rv  # noqa: E402
 from aoa_ipp.model import ModelParams, kinematics  # noqa: E402
+from aoa_ipp.trajectory import STEP_FIELDS, STEPS, StepField  # noqa: E402
+from tests._step_arrays import with_every_field  # noqa: E402
 
 K, B, P = 30, 3, 3
 ROOT = Path(__file__).resolve().parents[1]
@@ -57,7 +59,7 @@ def synthetic_run(run_index=3, seed=0, K=K, B=B, P=P, fail_at=None):
                                         "d_min")}
     config = {"scenario": {"P0": [2.25, 2.25, 0.0076], "T": p.T, "V": p.V}}
     return types.SimpleNamespace(path=None, run_index=run_index, seed=0, config=config,
-                                 model=model, arrays=arrays, damage=None)
+                                 model=model, arrays=with_every_field(arrays, seed), damage=None)
 
 
 def record(runs, path):
@@ -274,8 +276,6 @@ def test_runs_are_overlaid(tmp_path):
 
 
 def test_a_declared_per_step_scalar_gets_its_time_series(tmp_path):
-    from aoa_ipp.trajectory import STEP_FIELDS, STEPS, StepField
-
     extra = StepField("extra_score", (STEPS,), "float64", "–", "a float per step",
                       max(f.number for f in STEP_FIELDS) + 1, "double")
     fields = STEP_FIELDS + (extra,)
@@ -291,9 +291,11 @@ def test_a_declared_per_step_scalar_gets_its_time_series(tmp_path):
     np.testing.assert_array_equal(val, np.arange(1, K + 1) ** 2.0)
     assert ("extra_score", "extra_score") in rv.series_views(fields)
     assert "extra_score" not in dict(rv.series_views())
-    # every per-step scalar run field of the declaration has a view; bool fields do not
-    assert [key for key, _ in rv.series_views()][len(rv.DERIVED_SERIES):] == [
-        "omega", "objective", "decision_time_s"]
+    # every per-step numeric scalar run field of the declaration has a view, in its order
+    views = [key for key, _ in rv.series_views()][len(rv.DERIVED_SERIES):]
+    assert views == [f.name for f in STEP_FIELDS if f.scope == "run" and f.dims == (STEPS,)
+                     and f.dtype != "bool"]
+    assert views[:3] == ["omega", "objective", "decision_time_s"]
 
 
 def test_analytics_are_off_for_the_process():

@@ -109,7 +109,8 @@ def test_todays_reader_ignores_fields_it_does_not_declare(extended_cell):
 def test_an_old_file_reads_without_the_new_fields():
     log = read_run(DATA / "golden_run_0003.mcap", EXTENDED)
     assert log.damage is None
-    assert list(log.arrays) == list(logged_arrays(STEP_FIELDS))
+    assert list(log.arrays) == ["t", "truth", "estimate", "covariance", "omega", "bearings",
+                                "heard", "beacons", "objective", "decision_time_s", "plan"]
 
 
 def test_analysis_loader_stacks_the_extra_fields(extended_cell):
