@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from pipeline.logs import read_run
+from pipeline.log_reader import read_run
 from pipeline.runner import run_file_name
 
 ROOT = Path(__file__).resolve().parent.parent
