@@ -88,3 +88,28 @@ def test_no_beacon_heard_is_prediction_only():
     skipped = kernel(mean, cov, np.array([0.05]), beacons, np.zeros((1, 1), bool), 1, model, ukf,
                      need_update=False)
     assert np.isnan(skipped[5]).all() and not skipped[8].any() and skipped[7].all()
+
+
+def test_per_parent_turn_rates_equal_shared_ones():
+    """expand_nodes (a row of turn rates per parent) equals expand_level bit for bit when the
+    rows are the same, and equals one expand_level call per parent when they differ."""
+    from aoa_ipp.planners.lsla_kernel import expand_nodes
+
+    model, ukf = ModelParams(), U.UKFParams()
+    wm, wc = ukf.weights
+    rng = np.random.default_rng(9)
+    mean, cov, beacons, heard = random_case(rng, 3, 4, 3)
+    args = (model.V, model.T, np.diag(model.Q).copy(), model.sigma2, model.sigma2_min, wm, wc,
+            ukf.lam, ukf.redraw, True, True)
+    omegas = np.linspace(-model.omega_max, model.omega_max, 3)
+    shared = expand_level(mean, cov, omegas, beacons, heard, 4, *args)
+    rows = expand_nodes(mean, cov, np.tile(omegas, (12, 1)), beacons, heard, 4, *args)
+    for a, b in zip(shared, rows):
+        assert np.array_equal(a, b, equal_nan=True)
+    own = rng.uniform(-model.omega_max, model.omega_max, (12, 2))
+    got = expand_nodes(mean, cov, own, beacons, heard, 4, *args)
+    for i in range(12):
+        one = expand_level(mean[i:i + 1], cov[i:i + 1], own[i], beacons[i // 4:i // 4 + 1],
+                           heard[i // 4:i // 4 + 1], 1, *args)
+        for a, b in zip(got, one):
+            assert np.array_equal(a[i:i + 1], b, equal_nan=True)
