@@ -46,7 +46,9 @@ def task(cfg: DictConfig):
     from hydra.core.hydra_config import HydraConfig
 
     from pipeline.config import ConfigError, resolve
-    from pipeline.runner import CellConflict, RunnerError, Session, run_cell
+    from pipeline.cell import CellConflict
+    from pipeline.execution import RunnerError
+    from pipeline.runner import Session, run_cell
 
     hc = HydraConfig.get()
     cell_dir = hc.runtime.output_dir
@@ -80,7 +82,8 @@ def main(argv: list[str] | None = None) -> int:
     import hydra
 
     from pipeline.config import ConfigError, conf_dir, precheck, register_configs
-    from pipeline.runner import FAULT_ENV, Session, check_runner, parse_faults
+    from pipeline.execution import FAULT_ENV, check_runner, parse_faults
+    from pipeline.runner import Session
 
     argv = list(sys.argv[1:] if argv is None else argv)
     cells = None

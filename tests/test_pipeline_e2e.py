@@ -25,7 +25,8 @@ import pytest
 
 from pipeline.config import config_hash
 from pipeline.logs import METADATA_KEYS, Step, read_run, step_messages_equal
-from pipeline.runner import CELL_FORMAT, FAULT_ENV, run_file_name
+from pipeline.cell import CELL_FORMAT, run_file_name
+from pipeline.execution import FAULT_ENV
 
 TINY = ["scenario.duration=20", "scenario.window_s=10", "planner.l=1"]  # LSLA is the default
 K1 = 21  # K + 1 logged steps for 20 s at T = 1 s

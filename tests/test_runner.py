@@ -17,9 +17,10 @@ import pytest
 from aoa_ipp.simulate import simulate
 from pipeline.config import build_planner, build_scenario, build_ukf, config_hash, resolve
 from pipeline.logs import TIMING_FIELDS, read_run, step_messages_equal
-from pipeline.runner import (CELL_FORMAT, FAULT_ENV, MP_START_METHOD, CellConflict, Progress,
-                             Session, batches, check_runner, parse_faults, plan_cell, run_cell,
-                             run_file_name, write_json_atomic)
+from pipeline.cell import CELL_FORMAT, CellConflict, plan_cell, run_file_name, write_json_atomic
+from pipeline.execution import FAULT_ENV, MP_START_METHOD, batches, check_runner, parse_faults
+from pipeline.progress import Progress
+from pipeline.runner import Session, run_cell
 
 VERSION_KEYS = {"python", "numpy", "scipy", "hydra-core", "mcap", "rerun-sdk", "aoa-ipp"}
 

@@ -18,7 +18,7 @@ import time
 from pathlib import Path
 
 from pipeline.logs import run_file_name, step_messages_equal
-from pipeline.runner import FAULT_ENV
+from pipeline.execution import FAULT_ENV
 
 #: The tiny cell every test uses: scenario s1 shortened to 20 s, LSLA l=1 (the default).
 TINY = ["scenario.duration=20", "scenario.window_s=10", "planner.l=1"]

@@ -29,7 +29,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from pipeline import config as C
-from pipeline.runner import check_runner
+from pipeline.execution import check_runner
 
 from ._util import TINY, aoa_run
 

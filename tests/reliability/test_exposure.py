@@ -67,7 +67,8 @@ def code_strings_and_calls(path: Path):
 
 def test_sources_were_found():
     names = {p.relative_to(ROOT).as_posix() for p in SOURCES}
-    assert {"pipeline/runner.py", "pipeline/config.py", "analysis/rerun_view.py"} <= names
+    assert {"pipeline/runner.py", "pipeline/execution.py", "pipeline/config.py",
+            "analysis/rerun_view.py"} <= names
 
 
 # ------------------------------------------------------------------------------ Rerun
@@ -137,7 +138,7 @@ def test_no_source_starts_a_dask_cluster(cases):
 def test_dask_runner_only_connects_and_listens_nowhere(cases):
     psutil = pytest.importorskip("psutil")
     distributed = pytest.importorskip("distributed")
-    from pipeline.runner import _ExecutorHandle, check_runner
+    from pipeline.execution import ExecutorHandle, check_runner
 
     with cases("runner=dask without address is refused"):
         with pytest.raises(ValueError, match=r"^runner.address: required for runner=dask"):
@@ -155,7 +156,7 @@ def test_dask_runner_only_connects_and_listens_nowhere(cases):
                                       silence_logs=50) as cluster:
             before = listening()
             assert before and {ip for ip, _ in before} <= LOOPBACK  # the test's own scheduler
-            handle = _ExecutorHandle({"kind": "dask", "address": cluster.scheduler_address})
+            handle = ExecutorHandle({"kind": "dask", "address": cluster.scheduler_address})
             try:
                 assert handle.client.scheduler.address == cluster.scheduler_address
                 assert listening() == before

@@ -14,7 +14,9 @@ from __future__ import annotations
 
 import pytest
 
-from pipeline.runner import FAULT_ENV, Session, run_cell, run_file_name
+from pipeline.cell import run_file_name
+from pipeline.execution import FAULT_ENV
+from pipeline.runner import Session, run_cell
 
 from ._util import (RUNS, TINY, aoa_run, analyze, clean_env, identities, metrics, record,
                     resolved_config, same_runs)

@@ -31,7 +31,7 @@ import shutil
 import pytest
 
 from pipeline.logs import iter_run_files, read_run, run_file_name
-from pipeline.runner import FAULT_ENV
+from pipeline.execution import FAULT_ENV
 
 from ._util import (CELL_NAMES, RUNS, SWEEP, aoa_run, analyze, clean_env, identities,
                     identity, kill_group, metrics, metrics_core, ok_runs, read_record,
