@@ -5,7 +5,8 @@
 
 ``write`` copies every cell's ``metrics.json`` under RESULTS_DIR to the same relative path
 under BASELINE_DIR. ``check`` compares each baseline cell with the result of the same
-relative path, metric by metric within :data:`TOLERANCES`, prints a table (cell, metric,
+relative path, metric by metric within the tolerances of the metrics table
+(:data:`analysis.metrics.METRICS`, :func:`tolerances`), prints a table (cell, metric,
 baseline, now, tolerance, verdict) and exits 1 on a regression or a missing cell (2 on
 bad input). Decision times are not compared: they measure the machine, not the method.
 """
@@ -18,17 +19,7 @@ import shutil
 import sys
 from pathlib import Path
 
-#: metric -> (kind, tolerance). ``log10``: |log10 now - log10 base| <= tol (objectives
-#: span orders of magnitude; 0.15 is a factor 1.41). ``abs``: |now - base| <= tol.
-TOLERANCES = {
-    "avg_objective": ("log10", 0.15),
-    "avg_objective_theoretical": ("log10", 0.15),
-    "avg_pcrlb": ("log10", 0.15),
-    "settling_time_s": ("abs", 30.0),
-    "settling_time_theoretical_s": ("abs", 30.0),
-    "nees_mean": ("abs", 0.5),
-    "nees_in_band_fraction": ("abs", 0.15),
-}
+from analysis import metrics as M
 
 PROG = "python -m analysis.baselines"
 
@@ -43,10 +34,15 @@ def _num(x):
     return x if isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x) else None
 
 
+def tolerances() -> dict[str, M.Tolerance]:
+    """metric key -> :class:`analysis.metrics.Tolerance`, for the compared rows of the table."""
+    return {key: m.tolerance for key, m in M.METRICS.items() if m.tolerance is not None}
+
+
 def compare_metric(metric: str, base, now) -> tuple[str, str]:
     """(verdict, tolerance text) of one metric: ok, REGRESSION, or new (baseline missing)."""
-    kind, tol = TOLERANCES[metric]
-    tol_text = f"log10 +-{tol:g}" if kind == "log10" else f"+-{tol:g}"
+    tolerance = tolerances()[metric]
+    kind, tol, tol_text = tolerance.kind, tolerance.value, tolerance.text()
     b, n = _num(base), _num(now)
     if b is None and n is None:
         return "ok (both missing)", tol_text
@@ -74,7 +70,7 @@ def check(results: Path, baseline: Path) -> tuple[list[list[str]], bool]:
             ok = False
             continue
         nm = json.loads(now_cells[rel].read_text())
-        for metric in TOLERANCES:
+        for metric in tolerances():
             verdict, tol = compare_metric(metric, bm.get(metric), nm.get(metric))
             ok &= not verdict.startswith("REGRESSION")
             rows.append([rel, metric, _fmt(bm.get(metric)), _fmt(nm.get(metric)), tol, verdict])

@@ -23,14 +23,9 @@ from pathlib import Path
 import numpy as np
 
 from . import metrics as M
-from .load import CellError, describe, find_cells, label, load_cell
+from .load import PLANNER_PARAMS, CellError, describe, find_cells, label, load_cell
 
 PROG = "aoa-analyze"
-#: metrics.json keys, in order (the planner's parameters follow "planner").
-SCALAR_KEYS = ("avg_objective", "avg_objective_ci", "avg_objective_theoretical",
-               "settling_time_s", "settling_time_ci", "settling_time_theoretical_s",
-               "avg_pcrlb", "nees_mean", "nees_in_band_fraction",
-               "decision_time_ms_median", "decision_time_ms_p95")
 SERIES_COLUMNS = ("t", "A", "Jbar", "pcrlb", "nees")
 
 
@@ -56,8 +51,6 @@ def _pcrlb(cell):
         model = M.model_params_from(cell.model, sc)
         P0 = np.diag(np.asarray(sc["P0"], dtype=float).reshape(3))
         series = M.pcrlb_det(a["truth"], a["omega"], a["beacons"], a["heard"], P0, model)
-    except ImportError as exc:
-        return None, f"aoa_ipp.bounds.pcrlb is not available ({exc})"
     except Exception as exc:  # noqa: BLE001 - the bound is an extra; report, do not abort
         return None, f"PCRLB failed: {type(exc).__name__}: {exc}"
     series = np.asarray(series, dtype=float)
@@ -95,7 +88,8 @@ def analyze_cell(cell_dir, window_s: float | None = None, band: float = M.DEFAUL
     a = cell.arrays
     cm = M.summarize(cell.t, a["truth"], a["estimate"], a["covariance"],
                      decision_time_s=a.get("decision_time_s"), pcrlb_series=pc,
-                     window_s=w, band=band, n_boot=n_boot, seed=seed, pcrlb_reason=pc_reason)
+                     window_s=w, band=band, n_boot=n_boot, seed=seed, pcrlb_reason=pc_reason,
+                     arrays=a)
     failed = [p for p in cell.problems if p.kind == "failed"]
     covered = {p.file for p in cell.problems}
     failed_list = [{"file": p.file, "error": p.problem} for p in failed]
@@ -106,22 +100,20 @@ def analyze_cell(cell_dir, window_s: float | None = None, band: float = M.DEFAUL
     out["steps"] = cell.n_steps
     out["window_s"] = w
     out["band"] = float(band)
-    for key in SCALAR_KEYS:
-        out[key] = cm.scalars.get(key)
+    _put_metrics(out, "main", cm, cell)
     out["runs_used"] = cell.n_runs
     out["runs_failed"] = len(failed_list)
     out["damaged_files"] = [p.to_dict() for p in cell.problems if p.kind != "failed"]
     out["failed_runs"] = failed_list
-    out["divergent_runs"] = [int(cell.run_index[i]) for i in cm.scalars.get("divergent_runs", [])]
-    out["avg_objective_without_divergent"] = cm.scalars.get("avg_objective_without_divergent")
-    out["nees_mean_without_divergent"] = cm.scalars.get("nees_mean_without_divergent")
+    _put_metrics(out, "divergence", cm, cell)
     out["missing"] = cm.missing
-    out["nees_band"] = cm.scalars.get("nees_band")
+    _put_metrics(out, "reference", cm, cell)
+    br = cm.bootstrap
     out["bootstrap"] = {"resamples": int(n_boot), "seed": int(seed),
                         "avg_objective_method": "bootstrap over runs, log-basic interval",
                         "settling_time_method": "delete-d jackknife over runs (Shao & Wu 1989), "
-                                                f"d = {cm.scalars.get('jackknife_delete')}, 500 subsets",
-                        "settling_unsettled_fraction": cm.scalars.get("jackknife_unsettled_fraction")}
+                                                f"d = {br.jackknife_delete if br else None}, 500 subsets",
+                        "settling_unsettled_fraction": br.unsettled_fraction if br else None}
     out["pcrlb_range_term"] = True
     out["steps_note"] = "steps = K+1 logged time steps per run (k = 0 is the initial state)"
     out["label"] = label(desc)
@@ -136,6 +128,20 @@ def analyze_cell(cell_dir, window_s: float | None = None, band: float = M.DEFAUL
         except Exception as exc:  # noqa: BLE001 - figures must not cost the numbers
             print(f"{PROG}: {path}: figures failed: {type(exc).__name__}: {exc}", file=sys.stderr)
     return out, cell
+
+
+def _put_metrics(out: dict, group: str, cm, cell) -> None:
+    """Add the values of the table's metrics of ``group`` to the metrics.json dict ``out``
+    (a ``runs`` metric lists run indices, not positions among the stacked runs)."""
+    for key, metric in M.METRICS.items():
+        if metric.group != group:
+            continue
+        if key in out:
+            raise ValueError(f"metric {key!r} clashes with a metrics.json field of the cell")
+        value = cm.scalars.get(key)
+        if metric.kind == "runs" and value is not None:
+            value = [int(cell.run_index[i]) for i in value]
+        out[key] = value
 
 
 def _fmt_csv(v) -> str:
@@ -167,54 +173,54 @@ def _cell_figures(path: Path, cell, cm, out) -> None:
                   path / "nees.png")
 
 
-SUMMARY_COLUMNS = ("cell", "label", "scenario", "planner", "l", "m", "branch", "objective",
-                   "r_near", "n_samples", "runs", "runs_used", "runs_failed", "damaged_files",
-                   "steps", "window_s", "band", "avg_objective", "avg_objective_ci_low",
-                   "avg_objective_ci_high", "avg_objective_theoretical", "settling_time_s",
-                   "settling_time_ci_low", "settling_time_ci_high", "settling_time_theoretical_s",
-                   "avg_pcrlb", "nees_mean", "nees_in_band_fraction", "decision_time_ms_median",
-                   "decision_time_ms_p95", "divergent_runs", "avg_objective_without_divergent",
-                   "nees_mean_without_divergent", "error")
+#: summary.csv columns before the metrics: the cell, what it ran, how much of it was read.
+DESCRIPTION_COLUMNS = ("cell", "label", "scenario", "planner",
+                       *dict.fromkeys(k for keys in PLANNER_PARAMS.values() for k in keys),
+                       "runs", "runs_used", "runs_failed", "damaged_files", "steps", "window_s",
+                       "band")
+
+
+def summary_columns() -> tuple[str, ...]:
+    """summary.csv header: the description, the table's metric columns, ``error``."""
+    return (DESCRIPTION_COLUMNS + tuple(c for m in M.METRICS.values() for c in m.csv_columns())
+            + ("error",))
 
 
 def _summary_row(rel: str, m: dict | None, error: str | None) -> list:
     m = m or {}
-    row = {"cell": rel, "error": error or ""}
-    for k in SUMMARY_COLUMNS:
-        if k in ("cell", "error"):
-            continue
-        if k.endswith("_ci_low") or k.endswith("_ci_high"):
-            base = k.rsplit("_", 2)[0] + "_ci"
-            ci = m.get(base)
-            row[k] = None if not ci else ci[0 if k.endswith("low") else 1]
-        elif k in ("damaged_files", "divergent_runs"):
-            row[k] = len(m[k]) if k in m else None
-        else:
-            row[k] = m.get(k)
-    return [_fmt_csv(row[k]) for k in SUMMARY_COLUMNS]
+    row = [rel] + [len(m[k]) if k == "damaged_files" and k in m else m.get(k)
+                   for k in DESCRIPTION_COLUMNS[1:]]
+    for key, metric in M.METRICS.items():
+        if metric.csv_columns():
+            row += metric.csv_values(m.get(key))
+    return [_fmt_csv(v) for v in row] + [error or ""]
 
 
 def _brief(m: dict) -> str:
-    def g(key, fmt):
-        v = m.get(key)
-        return "n/a" if v is None else fmt.format(v)
-    text = (f"{m['runs_used']}/{m['runs']} runs, avg objective {g('avg_objective', '{:.3g}')}, "
-            f"settling {g('settling_time_s', '{:.0f}')} s, NEES {g('nees_mean', '{:.2f}')}")
+    """One line per analysed cell: runs, the table's ``brief`` metrics, divergent runs."""
+    parts = [f"{m['runs_used']}/{m['runs']} runs"]
+    parts += [metric.brief.format(metric.format(m.get(key)))
+              for key, metric in M.METRICS.items() if metric.brief]
+    text = ", ".join(parts)
     div = m.get("divergent_runs") or []
     if div:
         shown = ", ".join(str(r) for r in div[:5]) + (", ..." if len(div) > 5 else "")
+        g = {key: M.METRICS[key].format(m.get(key))
+             for key in ("avg_objective_without_divergent", "nees_mean_without_divergent")}
         text += (f"; {len(div)} divergent run(s) (final-window NEES > {M.DIVERGENCE_NEES:g}: "
-                 f"{shown}), without them avg objective "
-                 f"{g('avg_objective_without_divergent', '{:.3g}')}, NEES "
-                 f"{g('nees_mean_without_divergent', '{:.2f}')}")
+                 f"{shown}), without them avg objective {g['avg_objective_without_divergent']}, "
+                 f"NEES {g['nees_mean_without_divergent']}")
     return text
 
 
 def _print_cell(m: dict, rel: str) -> None:
+    """The single-cell listing: what was read, then the table's ``main`` metrics with units."""
     print(f"{rel}: {m['label']}")
-    for key in ("runs", "runs_used", "runs_failed", "steps", "window_s") + SCALAR_KEYS:
+    units = {key: metric.unit for key, metric in M.METRICS.items() if metric.group == "main"}
+    for key in ("runs", "runs_used", "runs_failed", "steps", "window_s", *units):
         v = m.get(key)
-        text = "n/a (" + m["missing"].get(key, "not computed") + ")" if v is None else v
+        unit = f" {units[key]}" if units.get(key) else ""
+        text = "n/a (" + m["missing"].get(key, "not computed") + ")" if v is None else f"{v}{unit}"
         print(f"  {key:30s} {text}")
     for p in m["damaged_files"]:
         lost = "" if p["steps_lost"] is None else f" ({p['steps_lost']} steps lost)"
@@ -286,7 +292,7 @@ def main(argv=None) -> int:
 
     with open(root / "summary.csv", "w", newline="") as f:
         w = csv.writer(f, lineterminator="\n")
-        w.writerow(SUMMARY_COLUMNS)
+        w.writerow(summary_columns())
         for rel, m, err in results:
             w.writerow(_summary_row(rel, m, err))
     print(f"wrote {root / 'summary.csv'} ({len(results)} cells, {len(ok)} analysed)")
@@ -326,11 +332,6 @@ def _sweep_figures(root: Path, ok: list, tables: list) -> None:
     F.decision_time_figure(rows, root / "decision_time.png", root.name)
     for t in tables:
         F.table_heatmap(t, root / f"{t['which']}_heatmap.png")
-
-
-#: Alias: an older pyproject named the console script ``analysis.cli:analyze_main``, and a
-#: venv installed from it keeps that entry point until ``pip install -e .`` is re-run.
-analyze_main = main
 
 
 if __name__ == "__main__":

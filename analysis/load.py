@@ -133,12 +133,9 @@ def expected_steps_from(config: dict) -> int | None:
 
 
 def _run_files(path: Path) -> list[Path]:
-    try:
-        from pipeline.logs import iter_run_files
-        files = list(iter_run_files(path))
-    except ImportError:
-        files = sorted(path.glob("run_*.mcap"))
-    return [Path(f) for f in files]
+    from pipeline.logs import iter_run_files
+
+    return [Path(f) for f in iter_run_files(path)]
 
 
 def load_cell(path) -> Cell:
@@ -199,10 +196,8 @@ def load_cell(path) -> Cell:
 
     cell_science = _science(config) if config else None
     cell_hash = (meta or {}).get("config_hash")
-    try:
-        from pipeline.config import config_hash as hash_of
-    except ImportError:  # the pipeline's config module is optional for analysis
-        hash_of = None
+    from pipeline.config import config_hash as hash_of
+
     complete = []
     seen: dict[int, str] = {}
     for log in logs:

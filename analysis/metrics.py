@@ -15,18 +15,29 @@ Paper metrics (SPEC "Metrics"):
 
 Beyond the paper: PCRLB ``mean_runs det(J_k^-1)`` (:func:`pcrlb_det`), NEES with its
 chi-square band (:func:`nees`, :func:`nees_band`), bootstrap intervals over runs
-(:func:`bootstrap`). :func:`summarize` computes all of them for one cell and says, for
-each metric that cannot be computed, why (a missing metric is ``None`` plus a reason,
-never NaN in a table).
+(:func:`bootstrap`).
+
+The metrics of a cell are one table, :data:`METRICS` (key, function, unit, baseline
+tolerance, format): ``metrics.json``, ``summary.csv`` and the terminal lines of
+``aoa-analyze`` and the tolerances of ``make check`` (:mod:`analysis.baselines`) are read
+from it. :func:`summarize` computes every row for one cell and says, for each metric that
+cannot be computed, why (a missing metric is ``None`` plus a reason, never NaN in a table).
+A new metric is a function of :class:`CellData` and a row of the table in this file, or a
+:func:`register_metric` call from other code.
 """
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from collections.abc import Callable
+from dataclasses import dataclass, field, fields
+from functools import cached_property
+from typing import Any
 
 import numpy as np
 from scipy import stats
 
 from aoa_ipp.angles import wrap
+from aoa_ipp.bounds import pcrlb
+from aoa_ipp.model import ModelParams
 
 #: Default settling band: 5 % of the log10 excursion (SPEC "Metrics").
 DEFAULT_BAND = 0.05
@@ -50,6 +61,16 @@ def errors(truth, estimate):
 def det3x3(M):
     """Determinant of (..., 3, 3) matrices (numpy's LU det; exact ties with ``np.linalg.det``)."""
     return np.linalg.det(np.asarray(M, dtype=float))
+
+
+def log10_det(M):
+    """log10 det of (..., 3, 3) matrices through ``slogdet`` (no underflow for tiny
+    determinants) -> (...); NaN where the determinant is <= 0 or an entry is not finite."""
+    M = np.asarray(M, dtype=float)
+    finite = np.isfinite(M).all((-1, -2))
+    with np.errstate(invalid="ignore", divide="ignore"):
+        sign, logdet = np.linalg.slogdet(np.where(np.isfinite(M), M, 0.0))
+    return np.where((sign > 0) & finite, logdet / np.log(10.0), np.nan)
 
 
 def sample_covariance(e):
@@ -83,10 +104,6 @@ def theoretical_objective(covariance):
 def model_params_from(model: dict | None, scenario: dict | None):
     """``aoa_ipp.model.ModelParams`` from a run's ``model`` metadata, falling back to the
     scenario config for fields it lacks (both dicts may be partial or None)."""
-    from dataclasses import fields
-
-    from aoa_ipp.model import ModelParams
-
     names = [f.name for f in fields(ModelParams)]
     kwargs = {}
     for source in (scenario or {}, model or {}):  # model metadata wins
@@ -105,8 +122,6 @@ def pcrlb_det(truth, omega, beacons, heard, P0, model, include_range_term=True):
     P0 (3, 3) -> (K+1,). Uses :func:`aoa_ipp.bounds.pcrlb`, which returns the bound
     ``J_k^-1`` (the inverse Fisher information) per run and step.
     """
-    from aoa_ipp.bounds import pcrlb  # lazy: written by another module owner
-
     bound = pcrlb(truth, omega, beacons, heard, np.asarray(P0, dtype=float), model,
                   include_range_term=include_range_term)
     return det3x3(bound).mean(axis=0)
@@ -293,21 +308,6 @@ def jackknife_settling_interval(e, t, window_s: float, band: float = DEFAULT_BAN
     return max(est - half, 0.0), min(est + half, float(t[-1] - t[0])), d, unsettled
 
 
-def percentile_interval(replicates, level: float = 0.95):
-    """Percentile bootstrap interval of finite replicates (R,) -> (lo, hi), NaNs ignored.
-
-    Returns ``(nan, nan)`` when fewer than half the replicates are finite (the statistic is
-    then undefined too often for an interval to mean anything).
-    """
-    r = np.asarray(replicates, dtype=float)
-    r = r[np.isfinite(r)]
-    if r.size == 0 or r.size < 0.5 * np.asarray(replicates).size:
-        return float("nan"), float("nan")
-    alpha = 1.0 - level
-    lo, hi = np.percentile(r, [100 * alpha / 2, 100 * (1 - alpha / 2)])
-    return float(lo), float(hi)
-
-
 def log_basic_interval(replicates, estimate, level: float = 0.95):
     """Basic (pivotal) bootstrap interval on the log scale -> (lo, hi).
 
@@ -369,173 +369,7 @@ def bootstrap(e, t, window_s: float, band: float = DEFAULT_BAND,
                            int(n_boot), int(seed), d)
 
 
-# --------------------------------------------------------------------------- one cell
-@dataclass
-class CellMetrics:
-    """Scalars (JSON-able; ``None`` where missing), per-step series, and why a metric is missing."""
-
-    scalars: dict
-    series: dict
-    missing: dict = field(default_factory=dict)
-
-
-def _finite_or_none(x):
-    if x is None:
-        return None
-    x = float(x)
-    return x if np.isfinite(x) else None
-
-
-def summarize(t, truth, estimate, covariance, decision_time_s=None, pcrlb_series=None,
-              window_s: float = 200.0, band: float = DEFAULT_BAND,
-              n_boot: int = DEFAULT_BOOTSTRAP, seed: int = DEFAULT_SEED,
-              pcrlb_reason: str | None = None) -> CellMetrics:
-    """All metrics of one cell from stacked complete runs.
-
-    Shapes: t (K+1,), truth/estimate (N, K+1, 3), covariance (N, K+1, 3, 3),
-    decision_time_s (N, K+1) or None, pcrlb_series (K+1,) (mean det J^-1) or None with
-    ``pcrlb_reason`` saying why. Returns :class:`CellMetrics` whose ``scalars`` has the keys
-    avg_objective, avg_objective_ci, avg_objective_theoretical, settling_time_s,
-    settling_time_ci, settling_time_theoretical_s, avg_pcrlb, nees_mean,
-    nees_in_band_fraction, nees_band, decision_time_ms_median, decision_time_ms_p95,
-    jackknife_unsettled_fraction, jackknife_delete, divergent_runs (indices into the stacked
-    runs), avg_objective_without_divergent, nees_mean_without_divergent.
-    """
-    t = np.asarray(t, dtype=float)
-    n, K1 = np.asarray(truth).shape[:2]
-    missing: dict[str, str] = {}
-    sc: dict = {}
-    nan = np.full(K1, np.nan)
-
-    window_ok = K1 >= 2 and float(window_s) > 0 and float(window_s) < t[-1] - t[0]
-    if not window_ok:
-        why = (f"window_s={window_s:g} s is not shorter than the run ({t[-1] - t[0]:g} s)"
-               if K1 >= 2 else "a run has a single time step")
-    e = errors(truth, estimate)
-
-    # actual objective and its bootstrap
-    A = nan.copy()
-    if n < MIN_RUNS_FOR_A:
-        reason_A = f"needs >= {MIN_RUNS_FOR_A} complete runs for a 3x3 sample covariance, have {n}"
-    elif not np.isfinite(e).all():
-        reason_A = "non-finite errors in a stacked run"
-    else:
-        reason_A = None
-        A = actual_objective(e)
-    for key in ("avg_objective", "avg_objective_ci", "settling_time_s", "settling_time_ci"):
-        sc[key] = None
-    if reason_A:
-        for key in ("avg_objective", "avg_objective_ci", "settling_time_s", "settling_time_ci"):
-            missing[key] = reason_A
-    elif not window_ok:
-        for key in ("avg_objective", "avg_objective_ci", "settling_time_s", "settling_time_ci"):
-            missing[key] = why
-    else:
-        sc["avg_objective"] = _finite_or_none(window_mean(A, t, window_s))
-        if sc["avg_objective"] is None:
-            missing["avg_objective"] = "A_k is not finite in the final window"
-        st = settling_time(A, t, window_s, band)
-        sc["settling_time_s"] = _finite_or_none(st)
-        if sc["settling_time_s"] is None:
-            missing["settling_time_s"] = ("log10 A_k is undefined (A_k <= 0)" if not (A > 0).all()
-                                          else "A_k does not stay in the band up to the end")
-        if n_boot and n_boot > 0:
-            br = bootstrap(e, t, window_s, band, n_boot=n_boot, seed=seed)
-            ci = [_finite_or_none(v) for v in br.avg_objective_ci]
-            sc["avg_objective_ci"] = ci if None not in ci else None
-            if sc["avg_objective_ci"] is None:
-                missing["avg_objective_ci"] = (f"too few runs ({n}): over 2.5% of bootstrap "
-                                               "resamples have a singular error covariance")
-            ci = [_finite_or_none(v) for v in br.settling_time_ci]
-            sc["settling_time_ci"] = ci if None not in ci else None
-            if sc["settling_time_ci"] is None:
-                missing["settling_time_ci"] = (
-                    "settling time undefined" if sc["settling_time_s"] is None else
-                    f"{100 * br.unsettled_fraction:.0f}% of jackknife subsets never settle")
-            sc["jackknife_unsettled_fraction"] = br.unsettled_fraction
-            sc["jackknife_delete"] = br.jackknife_delete
-        else:
-            missing["avg_objective_ci"] = missing["settling_time_ci"] = "bootstrap disabled (--bootstrap 0)"
-
-    # theoretical objective
-    Jbar = theoretical_objective(covariance)
-    sc["avg_objective_theoretical"] = sc["settling_time_theoretical_s"] = None
-    if not window_ok:
-        missing["avg_objective_theoretical"] = missing["settling_time_theoretical_s"] = why
-    else:
-        sc["avg_objective_theoretical"] = _finite_or_none(window_mean(Jbar, t, window_s))
-        if sc["avg_objective_theoretical"] is None:
-            missing["avg_objective_theoretical"] = "det P_k|k is not finite in the final window"
-        sc["settling_time_theoretical_s"] = _finite_or_none(settling_time(Jbar, t, window_s, band))
-        if sc["settling_time_theoretical_s"] is None:
-            missing["settling_time_theoretical_s"] = ("log10 Jbar_k is undefined" if not (Jbar > 0).all()
-                                                      else "Jbar_k does not stay in the band up to the end")
-
-    # PCRLB
-    sc["avg_pcrlb"] = None
-    pc = nan.copy() if pcrlb_series is None else np.asarray(pcrlb_series, dtype=float)
-    if pcrlb_series is None:
-        missing["avg_pcrlb"] = pcrlb_reason or "PCRLB not computed"
-    elif not window_ok:
-        missing["avg_pcrlb"] = why
-    else:
-        sc["avg_pcrlb"] = _finite_or_none(window_mean(pc, t, window_s))
-        if sc["avg_pcrlb"] is None:
-            missing["avg_pcrlb"] = "det J_k^-1 is not finite in the final window"
-
-    # NEES
-    q = nees(e, covariance)
-    nees_series = q.mean(axis=0)
-    lo, hi = nees_band(n)
-    sc["nees_band"] = [lo, hi]
-    finite = np.isfinite(nees_series)
-    sc["nees_mean"] = _finite_or_none(nees_series[finite].mean()) if finite.any() else None
-    sc["nees_in_band_fraction"] = (float(np.mean((nees_series >= lo) & (nees_series <= hi)))
-                                   if finite.all() else None)
-    if sc["nees_mean"] is None:
-        missing["nees_mean"] = "no finite NEES (singular covariances)"
-    if sc["nees_in_band_fraction"] is None:
-        missing["nees_in_band_fraction"] = "NEES not finite at every step"
-
-    # decision time
-    sc["decision_time_ms_median"] = sc["decision_time_ms_p95"] = None
-    if decision_time_s is None:
-        missing["decision_time_ms_median"] = missing["decision_time_ms_p95"] = "no decision times logged"
-    else:
-        med, p95 = decision_time_ms(decision_time_s)
-        sc["decision_time_ms_median"], sc["decision_time_ms_p95"] = _finite_or_none(med), _finite_or_none(p95)
-        if sc["decision_time_ms_median"] is None:
-            missing["decision_time_ms_median"] = missing["decision_time_ms_p95"] = "no finite decision times"
-
-    # divergent runs: reported, never silently dropped or silently averaged in
-    div = divergent_runs(q, t, window_s) if window_ok else np.zeros(n, dtype=bool)
-    sc["divergent_runs"] = [int(i) for i in np.flatnonzero(div)]
-    sc["avg_objective_without_divergent"] = sc["nees_mean_without_divergent"] = None
-    keep = ~div
-    if not window_ok:
-        reason = why
-    elif not div.any():
-        reason = "no divergent run"
-    elif keep.sum() < MIN_RUNS_FOR_A:
-        reason = (f"only {int(keep.sum())} runs are not divergent; a 3x3 sample covariance "
-                  f"needs >= {MIN_RUNS_FOR_A}")
-    elif not np.isfinite(e[keep]).all():
-        reason = "non-finite errors in a stacked run"
-    else:
-        reason = None
-        sc["avg_objective_without_divergent"] = _finite_or_none(
-            window_mean(actual_objective(e[keep]), t, window_s))
-        sc["nees_mean_without_divergent"] = _finite_or_none(np.nanmean(q[keep].mean(axis=0)))
-        for key in ("avg_objective_without_divergent", "nees_mean_without_divergent"):
-            if sc[key] is None:
-                missing[key] = "not finite without the divergent runs"
-    if reason:
-        missing["avg_objective_without_divergent"] = missing["nees_mean_without_divergent"] = reason
-
-    series = {"t": t, "A": A, "Jbar": Jbar, "pcrlb": pc, "nees": nees_series}
-    return CellMetrics(sc, series, missing)
-
-
+# --------------------------------------------------------------------------- divergent runs
 #: A run whose NEES averaged over the final window exceeds this is reported as divergent:
 #: its errors are ~6 standard deviations (sqrt(100/3)) of the filter's own covariance, while a
 #: consistent filter's window mean is 3 with a spread of a few tenths.
@@ -555,3 +389,437 @@ def divergent_runs(q, t, window_s: float, threshold: float = DIVERGENCE_NEES):
         w = q[:, final_window(t, window_s)].mean(axis=1)
     return ~(w <= threshold)  # NaN (singular covariance) counts as divergent
 
+
+# --------------------------------------------------------------------------- one cell
+class Missing(Exception):
+    """Raised by a metric function when the cell does not allow the metric; the message
+    says why (metrics.json then holds ``null`` and the reason under ``missing``)."""
+
+
+def _finite(x, reason: str) -> float:
+    """``float(x)`` if it is finite, else :class:`Missing` with ``reason``."""
+    x = float(x)
+    if not np.isfinite(x):
+        raise Missing(reason)
+    return x
+
+
+class CellData:
+    """One cell's stacked complete runs, as the metric functions of :data:`METRICS` see it.
+
+    Shapes: t (K+1,), truth/estimate (N, K+1, 3), covariance (N, K+1, 3, 3),
+    decision_time_s (N, K+1) or None, pcrlb (K+1,) (mean det J_k^-1) or None with
+    ``pcrlb_reason`` saying why; ``arrays`` holds every stacked per-run array of the cell by
+    its log field name (``omega``, ``beacons``, ...), for metrics of other fields. The
+    intermediate results the metrics share (errors, A_k, the bootstrap, NEES, ...) are
+    computed once, on first use; the ``need_*`` methods return one of them or raise
+    :class:`Missing` with the reason the cell rules it out.
+    """
+
+    def __init__(self, t, truth, estimate, covariance, decision_time_s=None, pcrlb=None,
+                 pcrlb_reason: str | None = None, window_s: float = 200.0,
+                 band: float = DEFAULT_BAND, n_boot: int = DEFAULT_BOOTSTRAP,
+                 seed: int = DEFAULT_SEED, arrays: dict | None = None):
+        self.t = np.asarray(t, dtype=float)
+        self.truth = np.asarray(truth, dtype=float)
+        self.estimate = np.asarray(estimate, dtype=float)
+        self.covariance = np.asarray(covariance, dtype=float)
+        self.decision_time_s = decision_time_s
+        self.pcrlb = None if pcrlb is None else np.asarray(pcrlb, dtype=float)
+        self.pcrlb_reason = pcrlb_reason
+        self.window_s, self.band = float(window_s), float(band)
+        self.n_boot, self.seed = n_boot, seed
+        self.arrays = dict(arrays or {})
+        self.n, self.K1 = self.truth.shape[:2]
+
+    # the final window
+    @cached_property
+    def window_problem(self) -> str | None:
+        """Why the final window does not fit in the run, or None."""
+        t, K1 = self.t, self.K1
+        if K1 >= 2 and 0 < self.window_s < t[-1] - t[0]:
+            return None
+        if K1 < 2:
+            return "a run has a single time step"
+        return f"window_s={self.window_s:g} s is not shorter than the run ({t[-1] - t[0]:g} s)"
+
+    def need_window(self) -> None:
+        if self.window_problem:
+            raise Missing(self.window_problem)
+
+    def window_mean(self, series) -> float:
+        return window_mean(series, self.t, self.window_s)
+
+    def settling_time(self, series) -> float:
+        return settling_time(series, self.t, self.window_s, self.band)
+
+    # errors and the actual objective
+    @cached_property
+    def errors(self):
+        """``e = x - xhat`` (N, K+1, 3), heading wrapped."""
+        return errors(self.truth, self.estimate)
+
+    @cached_property
+    def actual_problem(self) -> str | None:
+        """Why A_k cannot be computed, or None."""
+        if self.n < MIN_RUNS_FOR_A:
+            return (f"needs >= {MIN_RUNS_FOR_A} complete runs for a 3x3 sample covariance, "
+                    f"have {self.n}")
+        if not np.isfinite(self.errors).all():
+            return "non-finite errors in a stacked run"
+        return None
+
+    @cached_property
+    def A(self):
+        """Actual objective A_k (K+1,); NaN when :attr:`actual_problem` rules it out."""
+        if self.actual_problem:
+            return np.full(self.K1, np.nan)
+        return actual_objective(self.errors)
+
+    def need_A(self):
+        """A_k (K+1,), or Missing when it or the final window cannot be had."""
+        if self.actual_problem:
+            raise Missing(self.actual_problem)
+        self.need_window()
+        return self.A
+
+    @cached_property
+    def settling_A(self) -> float:
+        """Settling time of A_k (NaN: never settles or undefined); call after :meth:`need_A`."""
+        return float(self.settling_time(self.A))
+
+    @cached_property
+    def bootstrap(self) -> BootstrapResult | None:
+        """The intervals over runs (:func:`bootstrap`), None when A_k, the window or
+        ``n_boot = 0`` rules them out."""
+        if self.actual_problem or self.window_problem or not (self.n_boot and self.n_boot > 0):
+            return None
+        return bootstrap(self.errors, self.t, self.window_s, self.band,
+                         n_boot=self.n_boot, seed=self.seed)
+
+    def need_bootstrap(self) -> BootstrapResult:
+        self.need_A()
+        if self.bootstrap is None:
+            raise Missing("bootstrap disabled (--bootstrap 0)")
+        return self.bootstrap
+
+    # the filter's own covariance
+    @cached_property
+    def Jbar(self):
+        """Theoretical objective mean_runs det P_k|k (K+1,)."""
+        return theoretical_objective(self.covariance)
+
+    @cached_property
+    def nees(self):
+        """NEES per run and step (N, K+1); NaN where P is singular."""
+        return nees(self.errors, self.covariance)
+
+    @cached_property
+    def nees_series(self):
+        """NEES averaged over the runs (K+1,)."""
+        return self.nees.mean(axis=0)
+
+    @cached_property
+    def nees_band(self) -> tuple[float, float]:
+        """95 % band of the run-mean NEES of a consistent filter (:func:`nees_band`)."""
+        return nees_band(self.n)
+
+    # decision times
+    @cached_property
+    def decision_ms(self) -> tuple[float, float]:
+        """(median, p95) decision time in ms; Missing when none was logged."""
+        if self.decision_time_s is None:
+            raise Missing("no decision times logged")
+        return decision_time_ms(self.decision_time_s)
+
+    # divergent runs
+    @cached_property
+    def divergent(self):
+        """(N,) bool: the divergent runs (:func:`divergent_runs`); none without a final window."""
+        if self.window_problem:
+            return np.zeros(self.n, dtype=bool)
+        return divergent_runs(self.nees, self.t, self.window_s)
+
+    def need_non_divergent(self):
+        """(N,) bool of the runs that are not divergent, or Missing when there is no
+        divergent run or too few others for A_k."""
+        self.need_window()
+        keep = ~self.divergent
+        if keep.all():
+            raise Missing("no divergent run")
+        if keep.sum() < MIN_RUNS_FOR_A:
+            raise Missing(f"only {int(keep.sum())} runs are not divergent; a 3x3 sample "
+                          f"covariance needs >= {MIN_RUNS_FOR_A}")
+        if not np.isfinite(self.errors[keep]).all():
+            raise Missing("non-finite errors in a stacked run")
+        return keep
+
+
+# The metric functions of the table: CellData -> a JSON-able value, or Missing.
+def _avg_objective(c: CellData) -> float:
+    return _finite(c.window_mean(c.need_A()), "A_k is not finite in the final window")
+
+
+def _avg_objective_ci(c: CellData) -> list[float]:
+    ci = c.need_bootstrap().avg_objective_ci
+    if not np.isfinite(ci).all():
+        raise Missing(f"too few runs ({c.n}): over 2.5% of bootstrap resamples have a "
+                      "singular error covariance")
+    return [float(v) for v in ci]
+
+
+def _avg_objective_theoretical(c: CellData) -> float:
+    c.need_window()
+    return _finite(c.window_mean(c.Jbar), "det P_k|k is not finite in the final window")
+
+
+def _settling_time(c: CellData) -> float:
+    A = c.need_A()
+    return _finite(c.settling_A, "log10 A_k is undefined (A_k <= 0)" if not (A > 0).all()
+                   else "A_k does not stay in the band up to the end")
+
+
+def _settling_time_ci(c: CellData) -> list[float]:
+    br = c.need_bootstrap()
+    if not np.isfinite(br.settling_time_ci).all():
+        raise Missing("settling time undefined" if not np.isfinite(c.settling_A) else
+                      f"{100 * br.unsettled_fraction:.0f}% of jackknife subsets never settle")
+    return [float(v) for v in br.settling_time_ci]
+
+
+def _settling_time_theoretical(c: CellData) -> float:
+    c.need_window()
+    return _finite(c.settling_time(c.Jbar), "log10 Jbar_k is undefined" if not (c.Jbar > 0).all()
+                   else "Jbar_k does not stay in the band up to the end")
+
+
+def _avg_pcrlb(c: CellData) -> float:
+    if c.pcrlb is None:
+        raise Missing(c.pcrlb_reason or "PCRLB not computed")
+    c.need_window()
+    return _finite(c.window_mean(c.pcrlb), "det J_k^-1 is not finite in the final window")
+
+
+def _nees_mean(c: CellData) -> float:
+    s = c.nees_series
+    finite = np.isfinite(s)
+    return _finite(s[finite].mean() if finite.any() else np.nan,
+                   "no finite NEES (singular covariances)")
+
+
+def _nees_in_band_fraction(c: CellData) -> float:
+    s = c.nees_series
+    if not np.isfinite(s).all():
+        raise Missing("NEES not finite at every step")
+    lo, hi = c.nees_band
+    return float(np.mean((s >= lo) & (s <= hi)))
+
+
+def _nees_band(c: CellData) -> list[float]:
+    return list(c.nees_band)
+
+
+def _decision_time_median(c: CellData) -> float:
+    return _finite(c.decision_ms[0], "no finite decision times")
+
+
+def _decision_time_p95(c: CellData) -> float:
+    _decision_time_median(c)
+    return _finite(c.decision_ms[1], "no finite decision times")
+
+
+def _divergent_runs(c: CellData) -> list[int]:
+    return [int(i) for i in np.flatnonzero(c.divergent)]
+
+
+def _avg_objective_without_divergent(c: CellData) -> float:
+    keep = c.need_non_divergent()
+    return _finite(c.window_mean(actual_objective(c.errors[keep])),
+                   "not finite without the divergent runs")
+
+
+def _nees_mean_without_divergent(c: CellData) -> float:
+    keep = c.need_non_divergent()
+    return _finite(np.nanmean(c.nees[keep].mean(axis=0)), "not finite without the divergent runs")
+
+
+# --------------------------------------------------------------------------- the table
+@dataclass(frozen=True)
+class Tolerance:
+    """How ``make check`` compares a metric with its baseline: ``log10``:
+    ``|log10 now - log10 base| <= value`` (for values spanning orders of magnitude; 0.15 is
+    a factor 1.41); ``abs``: ``|now - base| <= value``."""
+
+    kind: str
+    value: float
+
+    def __post_init__(self):
+        if self.kind not in ("log10", "abs") or not self.value >= 0:
+            raise ValueError(f"tolerance: kind must be log10 or abs and value >= 0 "
+                             f"(got {self.kind!r}, {self.value!r})")
+
+    def text(self) -> str:
+        return f"log10 +-{self.value:g}" if self.kind == "log10" else f"+-{self.value:g}"
+
+
+#: Where metrics.json puts a metric, and which other outputs show it.
+GROUPS = {
+    "main": "after the cell's window and band; in the single-cell listing and summary.csv",
+    "divergence": "after the run bookkeeping (runs_used ... failed_runs); in summary.csv",
+    "reference": "after missing; metrics.json only",
+}
+#: Kinds of value: ``value`` a number; ``interval`` [lo, hi] (summary.csv: ``<key>_low``,
+#: ``<key>_high``); ``runs`` indices into the stacked runs (metrics.json: their run indices,
+#: summary.csv: their count).
+KINDS = ("value", "interval", "runs")
+
+
+@dataclass(frozen=True)
+class Metric:
+    """One row of the metrics table :data:`METRICS`.
+
+    ``key``: the metrics.json key (and summary.csv column); ``compute``: the function of a
+    :class:`CellData` that returns the value or raises :class:`Missing`; ``unit`` of the
+    value (``""`` for a pure number); ``tolerance``: how ``make check`` compares it with its
+    baseline (None: not compared); ``fmt``: format spec of a value for the terminal and the
+    markdown tables; ``brief``: the metric in aoa-analyze's one line per cell, ``{}``
+    standing for the formatted value (None: not shown); ``kind`` one of :data:`KINDS`,
+    ``group`` one of :data:`GROUPS`.
+    """
+
+    key: str
+    compute: Callable[[CellData], Any]
+    unit: str
+    tolerance: Tolerance | None
+    fmt: str
+    doc: str
+    brief: str | None = None
+    kind: str = "value"
+    group: str = "main"
+
+    def __post_init__(self):
+        if self.kind not in KINDS:
+            raise ValueError(f"metric {self.key}: kind must be one of {KINDS} (got {self.kind!r})")
+        if self.group not in GROUPS:
+            raise ValueError(f"metric {self.key}: group must be one of {tuple(GROUPS)} "
+                             f"(got {self.group!r})")
+
+    def format(self, value) -> str:
+        """The value as the terminal and the markdown tables show it (``n/a`` if missing)."""
+        if value is None:
+            return "n/a"
+        if self.kind == "interval":
+            return "[" + ", ".join(format(v, self.fmt) for v in value) + "]"
+        if self.kind == "runs":
+            return str(len(value))
+        return format(value, self.fmt)
+
+    def csv_columns(self) -> tuple[str, ...]:
+        """Its summary.csv columns (none for the ``reference`` group)."""
+        if self.group == "reference":
+            return ()
+        return (f"{self.key}_low", f"{self.key}_high") if self.kind == "interval" else (self.key,)
+
+    def csv_values(self, value) -> tuple:
+        """Its summary.csv cells for one cell's metrics.json value."""
+        if self.kind == "interval":
+            return (None, None) if not value else tuple(value)
+        if self.kind == "runs":
+            return (None if value is None else len(value),)
+        return (value,)
+
+
+#: The metrics table: key -> :class:`Metric`, in the order of metrics.json and summary.csv.
+#: A new metric is a function above and a row here (or :func:`register_metric` elsewhere).
+METRICS: dict[str, Metric] = {}
+
+DET_UNIT = "km^4 rad^2"  # det of a covariance of (x km, y km, heading rad)
+
+
+def register_metric(metric: Metric) -> Metric:
+    """Add ``metric`` to :data:`METRICS` (after the rows already there); its key must be new."""
+    if metric.key in METRICS:
+        raise ValueError(f"metric {metric.key!r} is already registered")
+    METRICS[metric.key] = metric
+    return metric
+
+
+for _metric in (
+    Metric("avg_objective", _avg_objective, DET_UNIT, Tolerance("log10", 0.15), ".3g",
+           "A_k = det cov_runs(e_k) averaged over the final window (paper Sec. 5)",
+           brief="avg objective {}"),
+    Metric("avg_objective_ci", _avg_objective_ci, DET_UNIT, None, ".3g",
+           "95 % interval of avg_objective (bootstrap over runs, log-basic)", kind="interval"),
+    Metric("avg_objective_theoretical", _avg_objective_theoretical, DET_UNIT,
+           Tolerance("log10", 0.15), ".3g", "mean_runs det P_k|k averaged over the final window"),
+    Metric("settling_time_s", _settling_time, "s", Tolerance("abs", 30.0), ".0f",
+           "settling time of log10 A_k", brief="settling {} s"),
+    Metric("settling_time_ci", _settling_time_ci, "s", None, ".0f",
+           "95 % interval of settling_time_s (delete-d jackknife over runs)", kind="interval"),
+    Metric("settling_time_theoretical_s", _settling_time_theoretical, "s",
+           Tolerance("abs", 30.0), ".0f", "settling time of log10 mean_runs det P_k|k"),
+    Metric("avg_pcrlb", _avg_pcrlb, DET_UNIT, Tolerance("log10", 0.15), ".3g",
+           "mean_runs det J_k^-1 (PCRLB) averaged over the final window"),
+    Metric("nees_mean", _nees_mean, "", Tolerance("abs", 0.5), ".2f",
+           "NEES averaged over runs and steps (3 for a consistent filter)", brief="NEES {}"),
+    Metric("nees_in_band_fraction", _nees_in_band_fraction, "", Tolerance("abs", 0.15), ".2f",
+           "share of the steps whose run-mean NEES is inside the 95 % chi-square band"),
+    Metric("decision_time_ms_median", _decision_time_median, "ms", None, ".3g",
+           "median decision time (measures the machine: not compared)"),
+    Metric("decision_time_ms_p95", _decision_time_p95, "ms", None, ".3g",
+           "95th percentile of the decision time"),
+    Metric("divergent_runs", _divergent_runs, "", None, "d",
+           f"runs whose final-window NEES exceeds {DIVERGENCE_NEES:g}", kind="runs",
+           group="divergence"),
+    Metric("avg_objective_without_divergent", _avg_objective_without_divergent, DET_UNIT, None,
+           ".3g", "avg_objective of the runs that are not divergent", group="divergence"),
+    Metric("nees_mean_without_divergent", _nees_mean_without_divergent, "", None, ".2f",
+           "nees_mean of the runs that are not divergent", group="divergence"),
+    Metric("nees_band", _nees_band, "", None, ".2f",
+           "95 % band of the run-mean NEES of a consistent filter", kind="interval",
+           group="reference"),
+):
+    register_metric(_metric)
+del _metric
+
+
+@dataclass
+class CellMetrics:
+    """The table's values (JSON-able; ``None`` where missing) by key, per-step series, why
+    each missing metric is missing, and the bootstrap behind the intervals (None if not run)."""
+
+    scalars: dict
+    series: dict
+    missing: dict = field(default_factory=dict)
+    bootstrap: BootstrapResult | None = None
+
+
+def summarize(t, truth, estimate, covariance, decision_time_s=None, pcrlb_series=None,
+              window_s: float = 200.0, band: float = DEFAULT_BAND,
+              n_boot: int = DEFAULT_BOOTSTRAP, seed: int = DEFAULT_SEED,
+              pcrlb_reason: str | None = None, arrays: dict | None = None) -> CellMetrics:
+    """Every metric of :data:`METRICS` for one cell of stacked complete runs.
+
+    Shapes: t (K+1,), truth/estimate (N, K+1, 3), covariance (N, K+1, 3, 3),
+    decision_time_s (N, K+1) or None, pcrlb_series (K+1,) (mean det J^-1) or None with
+    ``pcrlb_reason`` saying why, ``arrays`` the cell's other stacked arrays (see
+    :class:`CellData`). ``scalars`` holds a value or None for every key of the table, in its
+    order; ``missing`` the reason of each None (a non-finite value is missing too, never NaN);
+    ``series`` the per-step t, A, Jbar, pcrlb and nees.
+    """
+    c = CellData(t, truth, estimate, covariance, decision_time_s, pcrlb_series, pcrlb_reason,
+                 window_s, band, n_boot, seed, arrays)
+    scalars: dict = {}
+    missing: dict[str, str] = {}
+    for key, metric in METRICS.items():
+        try:
+            value = metric.compute(c)
+            if isinstance(value, float) and not np.isfinite(value):
+                raise Missing("not finite")
+        except Missing as why:
+            value = None
+            missing[key] = str(why)
+        scalars[key] = value
+    pcrlb = np.full(c.K1, np.nan) if c.pcrlb is None else c.pcrlb
+    series = {"t": c.t, "A": c.A, "Jbar": c.Jbar, "pcrlb": pcrlb, "nees": c.nees_series}
+    return CellMetrics(scalars, series, missing, c.bootstrap)

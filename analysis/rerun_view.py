@@ -29,7 +29,6 @@ fault, a truncated file) are dropped, not drawn.
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import os
 import subprocess
 import sys
@@ -44,14 +43,13 @@ import numpy as np  # noqa: E402
 import rerun as rr  # noqa: E402
 import rerun.blueprint as rrb  # noqa: E402
 
-from aoa_ipp.angles import wrap  # noqa: E402
+from analysis.metrics import errors, log10_det, model_params_from, nees, nees_band  # noqa: E402
+from aoa_ipp import bounds  # noqa: E402
 from aoa_ipp.model import ModelParams  # noqa: E402
 
 APPLICATION_ID = "aoa_ipp"
 ELLIPSE_POINTS = 64
 DEFAULT_MAX_RUNS = 10
-#: two-sided 95% interval of chi-square with 3 degrees of freedom (NEES of one run)
-CHI2_3DOF_95 = (0.2157952826238981, 9.348403604496149)
 
 SERIES = (
     ("log10_det", "log10 det P and PCRLB"),
@@ -93,67 +91,20 @@ def covariance_ellipse(mean, cov, n_points: int = ELLIPSE_POINTS, n_sigma: float
     return mean[..., None, :] + np.einsum("...ij,nj->...ni", scaled, unit)
 
 
-def state_error(truth, estimate):
-    """``e = x - xhat`` with the heading difference wrapped. (..., 3) -> (..., 3)."""
-    e = np.asarray(truth, dtype=float) - np.asarray(estimate, dtype=float)
-    e[..., 2] = wrap(e[..., 2])
-    return e
-
-
-def nees(truth, estimate, covariance):
-    """Normalized estimation error squared ``e^T P^-1 e`` (SPEC "Metrics").
-
-    Shapes: truth, estimate (..., 3), covariance (..., 3, 3) -> (...). Rows whose
-    covariance is singular or non-finite give NaN.
-    """
-    e = state_error(truth, estimate)
-    cov = np.asarray(covariance, dtype=float)
-    out = np.full(e.shape[:-1], np.nan)
-    ok = np.isfinite(e).all(-1) & np.isfinite(cov).all((-1, -2))
-    if ok.any():
-        try:
-            sol = np.linalg.solve(cov[ok], e[ok][..., None])[..., 0]
-        except np.linalg.LinAlgError:
-            sol = np.stack([_solve_or_nan(c, v) for c, v in zip(cov[ok], e[ok])])
-        out[ok] = np.einsum("...i,...i->...", e[ok], sol)
-    return out
-
-
-def _solve_or_nan(cov, v):
-    try:
-        return np.linalg.solve(cov, v)
-    except np.linalg.LinAlgError:
-        return np.full_like(v, np.nan)
-
-
-def _log10_det(cov):
-    """log10 det of (..., 3, 3); NaN where det <= 0 or not finite."""
-    with np.errstate(invalid="ignore", divide="ignore"):
-        sign, logdet = np.linalg.slogdet(np.where(np.isfinite(cov), cov, 0.0))
-    out = logdet / np.log(10.0)
-    return np.where((sign > 0) & np.isfinite(cov).all((-1, -2)), out, np.nan)
-
-
 def model_params(run) -> ModelParams:
     """The run's :class:`ModelParams` from its model metadata (falling back to the config)."""
-    names = [f.name for f in dataclasses.fields(ModelParams)]
-    source = dict((run.config or {}).get("scenario", {}))
-    source.update(run.model or {})
-    return ModelParams(**{k: source[k] for k in names if k in source})
+    return model_params_from(run.model, (run.config or {}).get("scenario"))
 
 
 def pcrlb_log10_det(run, arrays):
     """log10 det of the PCRLB ``J_k^-1`` along the run's true path, shape (K+1,).
 
     Calls :func:`aoa_ipp.bounds.pcrlb` (Tichavsky et al. 1998 recursion, SPEC "Metrics").
-    Raises ImportError when that module is not available.
     """
-    from aoa_ipp import bounds  # lazy: written by another part of the project
-
     p0 = np.diag(np.asarray(run.config["scenario"]["P0"], dtype=float))
     bound = bounds.pcrlb(arrays["truth"], arrays["omega"], arrays["beacons"], arrays["heard"],
                          p0, model_params(run))
-    return _log10_det(np.asarray(bound, dtype=float))
+    return log10_det(bound)
 
 
 def objective_series(run, objective):
@@ -323,20 +274,17 @@ def log_run(run, rec: rr.RecordingStream, color, *, notes: list[str] | None = No
 
     # time series
     label = f"run {int(run.run_index)}"
-    _send_scalars(rec, f"series/log10_det/{name}/det_P", steps, t, _log10_det(cov), color,
+    _send_scalars(rec, f"series/log10_det/{name}/det_P", steps, t, log10_det(cov), color,
                   f"{label} log10 det P")
     try:
         bound = pcrlb_log10_det(run, a)
-    except ImportError:
-        if "PCRLB skipped: aoa_ipp.bounds is not importable" not in notes:
-            notes.append("PCRLB skipped: aoa_ipp.bounds is not importable")
     except Exception as exc:  # noqa: BLE001 - a bad bound must not hide the rest of the run
         notes.append(f"{name}: PCRLB skipped ({type(exc).__name__}: {exc})")
     else:
         _send_scalars(rec, f"series/log10_det/{name}/pcrlb", steps, t, bound, light,
                       f"{label} log10 det PCRLB")
-    err = state_error(truth, est)
-    _send_scalars(rec, f"series/nees/{name}", steps, t, nees(truth, est, cov), color, label)
+    err = errors(truth, est)
+    _send_scalars(rec, f"series/nees/{name}", steps, t, nees(err, cov), color, label)
     _send_scalars(rec, f"series/position_error_km/{name}", steps, t,
                   np.linalg.norm(err[:, :2], axis=-1), color, label)
     _send_scalars(rec, f"series/heading_error_rad/{name}", steps, t, err[:, 2], color, label)
@@ -368,7 +316,7 @@ def log_runs(runs, recording: rr.RecordingStream) -> list[str]:
             last = [len(t) - 1, float(t[-1])]
     if runs:
         # the 95% chi-square band of one run's NEES, as two flat lines over the whole time
-        for bound, val in zip(("lower", "upper"), CHI2_3DOF_95):
+        for bound, val in zip(("lower", "upper"), nees_band(1)):
             path = f"series/nees/chi2_95/{bound}"
             recording.log(path, rr.SeriesLines(colors=[0, 0, 0], names=f"chi2(3) 95% {bound}"),
                           static=True)

@@ -14,6 +14,8 @@ import csv
 import io
 import math
 
+from analysis.metrics import METRICS
+
 L_VALUES = (1, 2, 3, 4)
 M_VALUES = (3, 4, 5, 6, 7)
 
@@ -38,10 +40,6 @@ def _objective_text(v: float) -> str:
     return f"{v:.2f}" if 0.1 <= abs(v) < 100 else f"{v:.3g}"
 
 
-def _seconds_text(v: float) -> str:
-    return f"{v:.0f}"
-
-
 TABLES = {
     "table2": {"title": "Table 2 - average objective (units of 1e-11), scenario 1",
                "metric": "avg_objective", "ci": "avg_objective_ci", "scale": 1e-11,
@@ -49,7 +47,7 @@ TABLES = {
                "interval": "bootstrap, log-basic"},
     "table3": {"title": "Table 3 - settling time of the objective (s), scenario 1",
                "metric": "settling_time_s", "ci": "settling_time_ci", "scale": 1.0,
-               "paper": PAPER_TABLE3, "fmt": _seconds_text,
+               "paper": PAPER_TABLE3, "fmt": METRICS["settling_time_s"].format,
                "interval": "delete-d jackknife"},
 }
 

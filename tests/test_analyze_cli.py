@@ -17,6 +17,7 @@ from analysis import metrics as M
 from analysis.load import find_cells, load_cell
 from aoa_ipp.model import ModelParams
 from aoa_ipp.ukf import UKFParams
+from pipeline.config import config_hash
 from pipeline.logs import run_file_name, write_run
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -74,12 +75,7 @@ def make_cell(d: Path, runs=14, K=300, l=1, m=3, seed=0):
         written.append(arrays)
     meta = {"format": "aoa_ipp.cell/1", "config": cfg, "seed": seed, "runs": runs,
             "runs_status": {str(r): {"status": "ok", "file": run_file_name(r), "error": None}
-                            for r in range(runs)}}
-    try:
-        from pipeline.config import config_hash
-        meta["config_hash"] = config_hash(cfg)
-    except ImportError:
-        pass
+                            for r in range(runs)}, "config_hash": config_hash(cfg)}
     (d / "cell.json").write_text(json.dumps(meta))
     return written
 

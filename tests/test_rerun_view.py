@@ -18,7 +18,9 @@ os.environ["RERUN_ANALYTICS"] = "0"
 import rerun as rr  # noqa: E402
 from rerun.chunk import RrdReader  # noqa: E402
 
+from analysis import metrics as M  # noqa: E402
 from analysis import rerun_view as rv  # noqa: E402
+from aoa_ipp import bounds  # noqa: E402
 from aoa_ipp.model import ModelParams, kinematics  # noqa: E402
 
 K, B, P = 30, 3, 3
@@ -116,10 +118,11 @@ def test_ellipse_points_lie_at_one_sigma():
     np.testing.assert_allclose(two, 2 * d, atol=1e-12)
 
 
-def test_nees_matches_loop_with_wrapped_heading():
+def test_nees_of_one_run_matches_loop_with_wrapped_heading():
+    """The viewer's NEES series: analysis.metrics on one run's (K+1, 3) arrays."""
     run = synthetic_run()
     a = run.arrays
-    got = rv.nees(a["truth"], a["estimate"], a["covariance"])
+    got = M.nees(M.errors(a["truth"], a["estimate"]), a["covariance"])
     for k in range(K + 1):
         e = a["truth"][k] - a["estimate"][k]
         while e[2] >= np.pi:
@@ -128,7 +131,8 @@ def test_nees_matches_loop_with_wrapped_heading():
             e[2] += 2 * np.pi
         assert abs(e[2]) < 1.0   # the raw difference wrapped across +-pi at some steps
         assert got[k] == pytest.approx(e @ np.linalg.inv(a["covariance"][k]) @ e, rel=1e-10)
-    assert np.isnan(rv.nees(a["truth"][:1], a["estimate"][:1], np.full((1, 3, 3), np.nan)))[0]
+    assert np.isnan(M.nees(M.errors(a["truth"][:1], a["estimate"][:1]),
+                           np.full((1, 3, 3), np.nan)))[0]
 
 
 def test_recording_content_of_one_run(tmp_path):
@@ -214,16 +218,11 @@ def test_recording_content_of_one_run(tmp_path):
     _, band = series(data, "/series/nees/chi2_95/upper")
     assert band.tolist() == pytest.approx([9.348403604496149] * 2)
 
-    try:
-        from aoa_ipp import bounds
-    except ImportError:
-        assert "PCRLB skipped: aoa_ipp.bounds is not importable" in notes
-        assert "/series/log10_det/run_0003/pcrlb" not in data
-    else:
-        p0 = np.diag(run.config["scenario"]["P0"])
-        ref = bounds.pcrlb(a["truth"], a["omega"], a["beacons"], a["heard"], p0, ModelParams())
-        _, got = series(data, "/series/log10_det/run_0003/pcrlb")
-        np.testing.assert_allclose(got, np.log10(np.linalg.det(ref)), rtol=1e-9)
+    assert notes == []  # nothing skipped, the PCRLB included
+    p0 = np.diag(run.config["scenario"]["P0"])
+    ref = bounds.pcrlb(a["truth"], a["omega"], a["beacons"], a["heard"], p0, ModelParams())
+    _, got = series(data, "/series/log10_det/run_0003/pcrlb")
+    np.testing.assert_allclose(got, np.log10(np.linalg.det(ref)), rtol=1e-9)
 
     # a blueprint with the map and the time series is stored beside the recording
     assert RrdReader(path).blueprints()
