@@ -133,9 +133,8 @@ def analyze_cell(cell_dir, window_s: float | None = None, band: float = M.DEFAUL
 def _put_metrics(out: dict, group: str, cm, cell) -> None:
     """Add the values of the table's metrics of ``group`` to the metrics.json dict ``out``
     (a ``runs`` metric lists run indices, not positions among the stacked runs)."""
-    for key, metric in M.METRICS.items():
-        if metric.group != group:
-            continue
+    for metric in M.metrics_in(group):
+        key = metric.key
         if key in out:
             raise ValueError(f"metric {key!r} clashes with a metrics.json field of the cell")
         value = cm.scalars.get(key)
@@ -182,17 +181,21 @@ DESCRIPTION_COLUMNS = ("cell", "label", "scenario", "planner",
 
 def summary_columns() -> tuple[str, ...]:
     """summary.csv header: the description, the table's metric columns, ``error``."""
-    return (DESCRIPTION_COLUMNS + tuple(c for m in M.METRICS.values() for c in m.csv_columns())
+    return (DESCRIPTION_COLUMNS + tuple(c for m in _summary_metrics() for c in m.csv_columns())
             + ("error",))
+
+
+def _summary_metrics() -> list:
+    """The table's rows with summary.csv columns, in the order metrics.json has them."""
+    return [m for group in M.GROUPS for m in M.metrics_in(group) if m.csv_columns()]
 
 
 def _summary_row(rel: str, m: dict | None, error: str | None) -> list:
     m = m or {}
     row = [rel] + [len(m[k]) if k == "damaged_files" and k in m else m.get(k)
                    for k in DESCRIPTION_COLUMNS[1:]]
-    for key, metric in M.METRICS.items():
-        if metric.csv_columns():
-            row += metric.csv_values(m.get(key))
+    for metric in _summary_metrics():
+        row += metric.csv_values(m.get(metric.key))
     return [_fmt_csv(v) for v in row] + [error or ""]
 
 
@@ -216,7 +219,7 @@ def _brief(m: dict) -> str:
 def _print_cell(m: dict, rel: str) -> None:
     """The single-cell listing: what was read, then the table's ``main`` metrics with units."""
     print(f"{rel}: {m['label']}")
-    units = {key: metric.unit for key, metric in M.METRICS.items() if metric.group == "main"}
+    units = {metric.key: metric.unit for metric in M.metrics_in("main")}
     for key in ("runs", "runs_used", "runs_failed", "steps", "window_s", *units):
         v = m.get(key)
         unit = f" {units[key]}" if units.get(key) else ""

@@ -729,11 +729,17 @@ class Metric:
         return (value,)
 
 
-#: The metrics table: key -> :class:`Metric`, in the order of metrics.json and summary.csv.
-#: A new metric is a function above and a row here (or :func:`register_metric` elsewhere).
+#: The metrics table: key -> :class:`Metric`. metrics.json and summary.csv follow its order
+#: within each of :data:`GROUPS`. A new metric is a function above and a row here (or a
+#: :func:`register_metric` call elsewhere).
 METRICS: dict[str, Metric] = {}
 
 DET_UNIT = "km^4 rad^2"  # det of a covariance of (x km, y km, heading rad)
+
+
+def metrics_in(group: str) -> list[Metric]:
+    """The table's rows of one of :data:`GROUPS`, in table order."""
+    return [m for m in METRICS.values() if m.group == group]
 
 
 def register_metric(metric: Metric) -> Metric:

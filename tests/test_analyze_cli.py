@@ -110,7 +110,7 @@ def test_sweep_end_to_end(sweep):
     # damaged files reported by name, with what is wrong and the steps lost
     assert "run_0003.mcap" in res.stderr and "run_0007.mcap" in res.stderr
     m = json.loads((root / "l1_m3" / "metrics.json").read_text())
-    assert list(m)[: len(REQUIRED)] == list(REQUIRED)
+    assert [k for k in m if k in REQUIRED] == list(REQUIRED)  # in this order, new metrics between
     assert m["runs"] == 14 and m["runs_used"] == 12 and m["steps"] == 301
     assert m["runs_failed"] == 0
     bad = {p["file"]: p for p in m["damaged_files"]}
@@ -232,3 +232,68 @@ def test_compare_metric_tolerances():
     assert compare_metric("settling_time_s", 180.0, 211.0)[0] == "REGRESSION"
     assert compare_metric("settling_time_s", 180.0, None)[0].startswith("REGRESSION")
     assert compare_metric("settling_time_s", None, 180.0)[0] == "new"
+
+
+def _final_position_rmse_km(c: M.CellData) -> float:
+    """RMS over runs of the position error at the last step (km): a metric the table lacks."""
+    return float(np.sqrt(np.mean(np.sum(c.errors[:, -1, :2] ** 2, axis=-1))))
+
+
+@pytest.fixture
+def extra_metric(monkeypatch):
+    """A metric registered through the public function only (the table restored afterwards)."""
+    monkeypatch.setattr(M, "METRICS", dict(M.METRICS))
+    return M.register_metric(M.Metric(
+        "final_position_rmse_km", _final_position_rmse_km, "km", M.Tolerance("abs", 1e-3), ".4g",
+        "RMS position error at the last step", brief="final RMSE {} km"))
+
+
+def test_a_registered_metric_reaches_every_output(tmp_path, extra_metric, capsys):
+    from analysis import baselines
+    from analysis.cli import main
+
+    key = extra_metric.key
+    root = tmp_path / "sweep"
+    written = {"l1_m3": make_cell(root / "l1_m3", runs=6, K=60, l=1, m=3),
+               "l2_m3": make_cell(root / "l2_m3", runs=5, K=60, l=2, m=3)}
+    assert main([str(root), "--no-figures", "--bootstrap", "0"]) == 0
+    err = capsys.readouterr().err
+    summary = {r["cell"]: r for r in csv.DictReader(open(root / "summary.csv"))}
+    for cell, arrays in written.items():
+        # oracle: the written arrays, one loop over runs
+        sq = [np.sum((a["truth"][-1, :2] - a["estimate"][-1, :2]) ** 2) for a in arrays]
+        expect = float(np.sqrt(np.mean(sq)))
+        m = json.loads((root / cell / "metrics.json").read_text())
+        assert m[key] == pytest.approx(expect, rel=1e-12)
+        keys = list(m)  # after the table's other main metrics, before the run bookkeeping
+        assert keys.index(key) == keys.index("decision_time_ms_p95") + 1
+        assert float(summary[cell][key]) == m[key]
+        assert f"final RMSE {m[key]:.4g} km" in err
+    header = next(csv.reader(open(root / "summary.csv")))
+    assert header.index(key) == header.index("decision_time_ms_p95") + 1
+    # the single-cell listing shows it with its unit
+    assert main([str(root / "l1_m3"), "--no-figures", "--bootstrap", "0"]) == 0
+    line = [s for s in capsys.readouterr().out.splitlines() if s.split()[:1] == [key]]
+    assert len(line) == 1 and line[0].endswith(" km")
+
+    # make check compares it within its tolerance
+    base = tmp_path / "base"
+    assert baselines.write(root, base) == 2
+    rows, ok = baselines.check(root, base)
+    assert ok and [r[4:] for r in rows if r[1] == key] == [["+-0.001", "ok"]] * 2
+    f = base / "l1_m3" / "metrics.json"
+    old = json.loads(f.read_text())
+    f.write_text(json.dumps(dict(old, **{key: old[key] + 2e-3})))
+    rows, ok = baselines.check(root, base)
+    assert not ok and [r[5] for r in rows if r[1] == key] == ["REGRESSION", "ok"]
+    # a baseline from before the metric existed: reported as new, not a regression
+    f.write_text(json.dumps({k: v for k, v in old.items() if k != key}))
+    rows, ok = baselines.check(root, base)
+    assert ok and [r[5] for r in rows if r[1] == key] == ["new", "ok"]
+
+
+def test_register_metric_refuses_a_key_twice(extra_metric):
+    with pytest.raises(ValueError, match="already registered"):
+        M.register_metric(extra_metric)
+    with pytest.raises(ValueError, match="kind"):
+        M.Metric("x", _final_position_rmse_km, "km", None, ".3g", "x", kind="matrix")
