@@ -230,8 +230,20 @@ def _print_cell(m: dict, rel: str) -> None:
         print(f"  skipped {p['file']}: {p['problem']}{lost}")
 
 
+def _metrics_help() -> str:
+    """The metrics table for ``--help``: key, unit, baseline tolerance, what it is."""
+    lines = ["metrics (metrics.json keys; tolerance: how make check compares them):"]
+    for key, m in M.METRICS.items():
+        unit = f" [{m.unit}]" if m.unit else ""
+        tol = f" ({m.tolerance.text()})" if m.tolerance else ""
+        lines.append(f"  {key}{unit}{tol}: {m.doc}")
+    return "\n".join(lines)
+
+
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog=PROG, description=__doc__.split("\n\n")[0])
+    p = argparse.ArgumentParser(prog=PROG, description=__doc__.split("\n\n")[0],
+                                epilog=_metrics_help(),
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("path", help="a cell directory or a sweep directory of cells")
     p.add_argument("--window-s", type=float, default=None,
                    help="final window in s (default: scenario.window_s, else 200 s for <=500 s runs, 500 s beyond)")

@@ -683,8 +683,9 @@ class Metric:
     value (``""`` for a pure number); ``tolerance``: how ``make check`` compares it with its
     baseline (None: not compared); ``fmt``: format spec of a value for the terminal and the
     markdown tables; ``brief``: the metric in aoa-analyze's one line per cell, ``{}``
-    standing for the formatted value (None: not shown); ``kind`` one of :data:`KINDS`,
-    ``group`` one of :data:`GROUPS`.
+    standing for the formatted value (None: not shown); ``doc``: what it is, in one line
+    (``aoa-analyze --help`` lists the table); ``kind`` one of :data:`KINDS`, ``group`` one of
+    :data:`GROUPS`.
     """
 
     key: str

@@ -250,7 +250,7 @@ def extra_metric(monkeypatch):
 
 def test_a_registered_metric_reaches_every_output(tmp_path, extra_metric, capsys):
     from analysis import baselines
-    from analysis.cli import main
+    from analysis.cli import build_parser, main
 
     key = extra_metric.key
     root = tmp_path / "sweep"
@@ -275,6 +275,7 @@ def test_a_registered_metric_reaches_every_output(tmp_path, extra_metric, capsys
     assert main([str(root / "l1_m3"), "--no-figures", "--bootstrap", "0"]) == 0
     line = [s for s in capsys.readouterr().out.splitlines() if s.split()[:1] == [key]]
     assert len(line) == 1 and line[0].endswith(" km")
+    assert f"{key} [km] (+-0.001): RMS position error" in build_parser().format_help()
 
     # make check compares it within its tolerance
     base = tmp_path / "base"
