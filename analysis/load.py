@@ -196,7 +196,7 @@ def load_cell(path) -> Cell:
 
     cell_science = _science(config) if config else None
     cell_hash = (meta or {}).get("config_hash")
-    from pipeline.config import config_hash as hash_of
+    from pipeline.build import config_hash as hash_of
 
     complete = []
     seen: dict[int, str] = {}

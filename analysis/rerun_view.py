@@ -99,7 +99,8 @@ def model_params(run) -> ModelParams:
 def pcrlb_log10_det(run, arrays):
     """log10 det of the PCRLB ``J_k^-1`` along the run's true path, shape (K+1,).
 
-    Calls :func:`aoa_ipp.bounds.pcrlb` (Tichavsky et al. 1998 recursion, SPEC "Metrics").
+    Calls :func:`aoa_ipp.bounds.pcrlb` (Tichavsky et al. 1998 recursion,
+    docs/MODEL.md §Metrics / PCRLB).
     """
     p0 = np.diag(np.asarray(run.config["scenario"]["P0"], dtype=float))
     bound = bounds.pcrlb(arrays["truth"], arrays["omega"], arrays["beacons"], arrays["heard"],

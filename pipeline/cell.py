@@ -135,7 +135,7 @@ def read_cell_json(cell_dir: Path) -> dict | None:
 
 def _run_file_ok(path: Path, run: int, config_hash: str) -> bool:
     """True for an intact, complete ``ok`` log of run ``run`` of the config ``config_hash``."""
-    from pipeline.config import config_hash as _hash
+    from pipeline.build import config_hash as _hash
     from pipeline.logs import LogError, read_run
 
     try:

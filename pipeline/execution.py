@@ -126,7 +126,7 @@ def run_batch(config: dict, cell_dir: str, runs: list[int]) -> list[tuple[int, d
     is retried run by run, so only the runs that raise on their own are marked failed (the
     per-run seed streams make a run's result the same alone or in a batch).
     """
-    from pipeline.config import build_planner, build_scenario, build_ukf
+    from pipeline.build import build_estimator, build_planner, build_scenario
     from pipeline.logs import write_run
 
     runs = [int(r) for r in runs]
@@ -141,7 +141,7 @@ def run_batch(config: dict, cell_dir: str, runs: list[int]) -> list[tuple[int, d
     seed = int(config["seed"])
     scenario = build_scenario(config)
     planner = build_planner(config)
-    ukf = build_ukf(config)
+    ukf = build_estimator(config)
 
     # (list of runs, Trajectory or None, error) per simulate() call
     parts: list[tuple[list[int], Any, str | None]] = []
@@ -275,16 +275,15 @@ class ExecutorHandle:
 
 
 def check_runner(runner: dict) -> None:
-    """Raise ValueError (``"runner.<key>: <rule>"``) for runner settings no executor accepts.
+    """Raise ValueError (``"runner.<key>: <rule>"``) for runner settings no executor accepts
+    (the rules of :class:`pipeline.schema.RunnerParams`)."""
+    from aoa_ipp.schema import ParamError
+    from pipeline.schema import RunnerParams
 
-    The schema checks types and ranges; this adds what depends on ``kind``.
-    """
-    kind = runner.get("kind", "local")
-    if kind not in ("local", "dask"):
-        raise ValueError(f"runner.kind: must be local or dask (got {kind!r})")
-    if kind == "dask" and not runner.get("address"):
-        raise ValueError("runner.address: required for runner=dask (the scheduler's address, "
-                         "e.g. runner.address=tcp://HOST:8786)")
+    try:
+        RunnerParams.from_dict(runner)
+    except ParamError as err:
+        raise ValueError(str(err.within("runner"))) from None
 
 
 def executor_key(runner: dict) -> tuple:

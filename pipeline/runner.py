@@ -99,7 +99,7 @@ def run_cell(config: dict, cell_dir: str | os.PathLike, *, session: Session | No
              label: str = "", overrides: list[str] | None = None) -> CellResult:
     """Run (or resume) the cell of the resolved ``config`` in ``cell_dir``.
 
-    ``config`` is the plain dict of :func:`pipeline.config.resolve` (keys scenario, planner,
+    ``config`` is the plain dict of :func:`pipeline.schema.resolve` (keys scenario, planner,
     estimator, runner, runs, seed, ...); ``overrides`` (the Hydra task overrides, if any) are
     recorded in cell.json. Raises :class:`pipeline.cell.CellConflict` for a directory of another
     config, ValueError for a bad runner setting or fault spec,
@@ -107,7 +107,7 @@ def run_cell(config: dict, cell_dir: str | os.PathLike, *, session: Session | No
     executor cannot start — all before any file is written; never raises for a failed run
     (it is recorded). Prints the cell summary line to stdout at the end.
     """
-    from pipeline.config import config_hash as _hash
+    from pipeline.build import config_hash as _hash
 
     own_session = session is None
     session = session or Session()

@@ -17,7 +17,7 @@ from analysis import metrics as M
 from analysis.load import find_cells, load_cell
 from aoa_ipp.model import ModelParams
 from aoa_ipp.ukf import UKFParams
-from pipeline.config import config_hash
+from pipeline.build import config_hash
 from pipeline.logs import run_file_name, write_run
 
 ROOT = Path(__file__).resolve().parents[1]
