@@ -23,7 +23,7 @@ from pathlib import Path
 import numpy as np
 
 from . import metrics as M
-from .load import PLANNER_PARAMS, CellError, describe, find_cells, label, load_cell
+from .load import CellError, describe, find_cells, label, load_cell
 
 PROG = "aoa-analyze"
 SERIES_COLUMNS = ("t", "A", "Jbar", "pcrlb", "nees")
@@ -172,16 +172,19 @@ def _cell_figures(path: Path, cell, cm, out) -> None:
                   path / "nees.png")
 
 
-#: summary.csv columns before the metrics: the cell, what it ran, how much of it was read.
-DESCRIPTION_COLUMNS = ("cell", "label", "scenario", "planner",
-                       *dict.fromkeys(k for keys in PLANNER_PARAMS.values() for k in keys),
-                       "runs", "runs_used", "runs_failed", "damaged_files", "steps", "window_s",
-                       "band")
+def _description_columns() -> tuple[str, ...]:
+    """summary.csv columns before the metrics: the cell, what it ran (the report keys of every
+    registered planner), how much of it was read."""
+    from aoa_ipp.registry import planners
+
+    report = dict.fromkeys(k for _, spec in planners.items() for k in spec.report_keys)
+    return ("cell", "label", "scenario", "planner", *report, "runs", "runs_used",
+            "runs_failed", "damaged_files", "steps", "window_s", "band")
 
 
 def summary_columns() -> tuple[str, ...]:
     """summary.csv header: the description, the table's metric columns, ``error``."""
-    return (DESCRIPTION_COLUMNS + tuple(c for m in _summary_metrics() for c in m.csv_columns())
+    return (_description_columns() + tuple(c for m in _summary_metrics() for c in m.csv_columns())
             + ("error",))
 
 
@@ -193,7 +196,7 @@ def _summary_metrics() -> list:
 def _summary_row(rel: str, m: dict | None, error: str | None) -> list:
     m = m or {}
     row = [rel] + [len(m[k]) if k == "damaged_files" and k in m else m.get(k)
-                   for k in DESCRIPTION_COLUMNS[1:]]
+                   for k in _description_columns()[1:]]
     for metric in _summary_metrics():
         row += metric.csv_values(m.get(metric.key))
     return [_fmt_csv(v) for v in row] + [error or ""]
