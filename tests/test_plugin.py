@@ -18,7 +18,7 @@ import numpy as np
 import pytest
 
 from pipeline.logs import read_run
-from pipeline.runner import run_file_name
+from pipeline.cell import run_file_name
 
 ROOT = Path(__file__).resolve().parent.parent
 PLUGIN = ROOT / "examples" / "plugin_planner"
