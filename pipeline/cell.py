@@ -22,6 +22,7 @@ from pathlib import Path
 from typing import Any
 
 from pipeline.atomic import atomic_write
+from pipeline.log_format import run_file_name
 
 CELL_FORMAT = "aoa_ipp.cell/1"
 CELL_FILE = "cell.json"
@@ -31,11 +32,6 @@ VERSION_PACKAGES = ("numpy", "scipy", "hydra-core", "mcap", "rerun-sdk", "aoa-ip
 
 class CellConflict(Exception):
     """A cell directory that holds runs of another resolved config (never mixed)."""
-
-
-def run_file_name(run: int) -> str:
-    """``run_0007.mcap`` for run 7."""
-    return f"run_{int(run):04d}.mcap"
 
 
 def timestamp() -> str:
@@ -136,7 +132,7 @@ def read_cell_json(cell_dir: Path) -> dict | None:
 def _run_file_ok(path: Path, run: int, config_hash: str) -> bool:
     """True for an intact, complete ``ok`` log of run ``run`` of the config ``config_hash``."""
     from pipeline.build import config_hash as _hash
-    from pipeline.logs import LogError, read_run
+    from pipeline.log_reader import LogError, read_run
 
     try:
         log = read_run(path)

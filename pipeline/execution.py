@@ -8,7 +8,7 @@ resumed batch is a subset of the batch it belonged to).
 :class:`concurrent.futures.Executor` — a local ``ProcessPoolExecutor`` (``runner=local``)
 or ``distributed.Client(address).get_executor()`` (``runner=dask``), held by an
 :class:`ExecutorHandle`. The worker calls :func:`aoa_ipp.simulate.simulate` once for the
-batch and writes each run to its own file (``.part`` + rename, see :mod:`pipeline.logs`).
+batch and writes each run to its own file (``.part`` + rename, see :mod:`pipeline.log_writer`).
 Results depend only on (config, seed, run index): every run has its own seed streams, so
 neither the executor nor the worker count changes a number.
 
@@ -37,7 +37,8 @@ from collections import deque
 from pathlib import Path
 from typing import Any
 
-from pipeline.cell import run_file_name, run_status
+from pipeline.cell import run_status
+from pipeline.log_format import run_file_name
 from pipeline.progress import Progress
 
 FAULT_ENV = "AOA_IPP_INJECT_FAULT"
@@ -127,7 +128,7 @@ def run_batch(config: dict, cell_dir: str, runs: list[int]) -> list[tuple[int, d
     per-run seed streams make a run's result the same alone or in a batch).
     """
     from pipeline.build import build_estimator, build_planner, build_scenario
-    from pipeline.logs import write_run
+    from pipeline.log_writer import write_run
 
     runs = [int(r) for r in runs]
     faults = parse_faults(os.environ.get(FAULT_ENV))

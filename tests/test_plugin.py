@@ -17,8 +17,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from pipeline.logs import read_run
-from pipeline.cell import run_file_name
+from pipeline.log_format import run_file_name
+from pipeline.log_reader import read_run
 
 ROOT = Path(__file__).resolve().parent.parent
 PLUGIN = ROOT / "examples" / "plugin_planner"

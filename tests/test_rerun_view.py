@@ -22,6 +22,8 @@ from analysis import metrics as M  # noqa: E402
 from analysis import rerun_view as rv  # noqa: E402
 from aoa_ipp import bounds  # noqa: E402
 from aoa_ipp.model import ModelParams, kinematics  # noqa: E402
+from aoa_ipp.trajectory import STEP_FIELDS, STEPS, StepField  # noqa: E402
+from tests._step_arrays import with_every_field  # noqa: E402
 
 K, B, P = 30, 3, 3
 ROOT = Path(__file__).resolve().parents[1]
@@ -59,7 +61,7 @@ def synthetic_run(run_index=3, seed=0, K=K, B=B, P=P, fail_at=None):
                                         "d_min")}
     config = {"scenario": {"P0": [2.25, 2.25, 0.0076], "T": p.T, "V": p.V}}
     return types.SimpleNamespace(path=None, run_index=run_index, seed=0, config=config,
-                                 model=model, arrays=arrays, damage=None)
+                                 model=model, arrays=with_every_field(arrays, seed), damage=None)
 
 
 def record(runs, path):
@@ -272,6 +274,29 @@ def test_runs_are_overlaid(tmp_path):
     assert len(colours) == 3
 
 
+def test_a_declared_per_step_scalar_gets_its_time_series(tmp_path):
+    extra = StepField("extra_score", (STEPS,), "float64", "–", "a float per step",
+                      max(f.number for f in STEP_FIELDS) + 1, "double")
+    fields = STEP_FIELDS + (extra,)
+    run = synthetic_run(run_index=3)
+    run.arrays["extra_score"] = np.where(np.arange(K + 1) > 0, np.arange(K + 1) ** 2.0, np.nan)
+    rec = rr.RecordingStream("aoa_ipp_test", make_default=False)
+    rec.save(tmp_path / "extra.rrd", default_blueprint=rv.make_blueprint(fields))
+    rv.log_runs([run], rec, fields)
+    rec.flush()
+    rec.disconnect()
+    steps, val = series(read_back(tmp_path / "extra.rrd"), "/series/extra_score/run_0003")
+    assert steps.tolist() == list(range(1, K + 1))          # the NaN at k = 0 is not drawn
+    np.testing.assert_array_equal(val, np.arange(1, K + 1) ** 2.0)
+    assert ("extra_score", "extra_score") in rv.series_views(fields)
+    assert "extra_score" not in dict(rv.series_views())
+    # every per-step numeric scalar run field of the declaration has a view, in its order
+    views = [key for key, _ in rv.series_views()][len(rv.DERIVED_SERIES):]
+    assert views == [f.name for f in STEP_FIELDS if f.scope == "run" and f.dims == (STEPS,)
+                     and f.dtype != "bool"]
+    assert views[:3] == ["omega", "objective", "decision_time_s"]
+
+
 def test_analytics_are_off_for_the_process():
     assert os.environ["RERUN_ANALYTICS"] == "0"
 
@@ -284,11 +309,11 @@ def test_missing_path_exits_nonzero(tmp_path, capsys):
 
 
 # ------------------------------------------------------------------------------------------
-# real MCAP files through pipeline.logs and the command line
+# real MCAP files through pipeline.log_writer / log_reader and the command line
 
 def write_mcap(path, run, K=K):
     from aoa_ipp.ukf import UKFParams
-    from pipeline.logs import write_run
+    from pipeline.log_writer import write_run
 
     config = {"scenario": {"P0": run.config["scenario"]["P0"], "T": 1.0, "duration": float(K)}}
     return write_run(path, run.arrays, config=config, seed=0, run_index=run.run_index,
@@ -340,7 +365,7 @@ def test_cell_overlays_runs_and_reports_damage(cell, tmp_path, capsys):
         "run_0000", "run_0001", "run_0002"}
     for i in (0, 1):
         assert len(data[f"/series/nees/run_{i:04d}"]["rows"]) == K + 1
-    from pipeline.logs import read_run
+    from pipeline.log_reader import read_run
     recovered = read_run(cell / "run_0002.mcap").n_steps
     assert 0 < recovered < 401
     assert len(data["/series/nees/run_0002"]["rows"]) == recovered

@@ -17,8 +17,9 @@ import sys
 import time
 from pathlib import Path
 
-from pipeline.logs import run_file_name, step_messages_equal
 from pipeline.execution import FAULT_ENV
+from pipeline.log_format import run_file_name
+from pipeline.log_reader import step_messages_equal
 
 #: The tiny cell every test uses: scenario s1 shortened to 20 s, LSLA l=1 (the default).
 TINY = ["scenario.duration=20", "scenario.window_s=10", "planner.l=1"]

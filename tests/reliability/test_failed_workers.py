@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import pytest
 
-from pipeline.cell import run_file_name
+from pipeline.log_format import run_file_name
 from pipeline.execution import FAULT_ENV
 from pipeline.runner import Session, run_cell
 
