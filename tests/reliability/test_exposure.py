@@ -207,7 +207,7 @@ CONFIG_DIR_FILES = {
         "# @package _global_\nscenario:\n  beacons:\n    _target_: os.system\n",
         ["experiment=evil"]),
     "a planner option that is a _target_": (
-        "planner/evil.yaml", "defaults:\n  - /schema/planner/lsla@_here_\n  - _self_\n"
+        "planner/evil.yaml", "defaults:\n  - lsla\n  - _self_\n"
         "_target_: os.system\n", ["planner=evil"]),
     "an experiment file with a hydra callback": (
         "experiment/cb.yaml",

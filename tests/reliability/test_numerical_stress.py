@@ -125,6 +125,14 @@ def assert_no_nan_text(path):
     assert not NAN_TOKEN.search(text), (path, NAN_TOKEN.search(text))
 
 
+def stacked(positions) -> StationaryBeacons:
+    """Stationary beacons at ``positions`` with the duplicates the schema refuses: built
+    without its validation, to stress the filter with a geometry no config can ask for."""
+    beacons = object.__new__(StationaryBeacons)
+    object.__setattr__(beacons, "positions", tuple(tuple(map(float, p)) for p in positions))
+    return beacons
+
+
 @pytest.fixture(scope="module")
 def stress_sweep(shared_session, tmp_path_factory):
     """Every case as one cell of a sweep directory; {name: (cell, direct Trajectory)}."""
@@ -137,8 +145,7 @@ def stress_sweep(shared_session, tmp_path_factory):
         if name in SCIENCE_CASES:
             # the config refuses stacked beacons; the log's config tells what was simulated
             cfg["scenario"]["beacons"]["positions"] = SCIENCE_CASES[name]
-            scenario = type(scenario)(**{**scenario.__dict__,
-                                         "beacons": StationaryBeacons(tuple(map(tuple, SCIENCE_CASES[name])))})
+            scenario = type(scenario)(**{**scenario.__dict__, "beacons": stacked(SCIENCE_CASES[name])})
         direct = simulate(scenario, build_planner(cfg, scenario), build_estimator(cfg), 0, range(RUNS))
         if name in CONFIG_CASES:
             result = run_cell(cfg, cell, session=shared_session)
