@@ -193,10 +193,8 @@ def load_cell(path, fields: Iterable[StepField] = STEP_FIELDS) -> Cell:
 
     cell_science = _science(config) if config else None
     cell_hash = (meta or {}).get("config_hash")
-    try:
-        from pipeline.build import config_hash as hash_of
-    except ImportError:  # the pipeline's config module is optional for analysis
-        hash_of = None
+    from pipeline.build import config_hash as hash_of
+
     complete = []
     seen: dict[int, str] = {}
     for log in logs:

@@ -45,8 +45,10 @@ def task(cfg: DictConfig):
     """The Hydra task: run (or resume) one cell in the job's output directory."""
     from hydra.core.hydra_config import HydraConfig
 
+    from pipeline.cell import CellConflict
+    from pipeline.execution import RunnerError
+    from pipeline.runner import Session, run_cell
     from pipeline.schema import ConfigError, resolve
-    from pipeline.runner import CellConflict, RunnerError, Session, run_cell
 
     hc = HydraConfig.get()
     cell_dir = hc.runtime.output_dir
@@ -79,9 +81,10 @@ def main(argv: list[str] | None = None) -> int:
 
     import hydra
 
-    from pipeline.schema import ConfigError, conf_dir, register_configs
+    from pipeline.execution import FAULT_ENV, check_runner, parse_faults
     from pipeline.precheck import precheck
-    from pipeline.runner import FAULT_ENV, Session, check_runner, parse_faults
+    from pipeline.runner import Session
+    from pipeline.schema import ConfigError, conf_dir, register_configs
 
     argv = list(sys.argv[1:] if argv is None else argv)
     cells = None

@@ -24,9 +24,10 @@ from aoa_ipp.angles import wrap
 import pytest
 
 from pipeline.build import config_hash
-from pipeline.log_format import ARRAY_KEYS, METADATA_KEYS, Step
+from pipeline.cell import CELL_FORMAT
+from pipeline.execution import FAULT_ENV
+from pipeline.log_format import ARRAY_KEYS, METADATA_KEYS, Step, run_file_name
 from pipeline.log_reader import read_run, step_messages_equal
-from pipeline.runner import CELL_FORMAT, FAULT_ENV, run_file_name
 
 TINY = ["scenario.duration=20", "scenario.window_s=10", "planner.l=1"]  # LSLA is the default
 K1 = 21  # K + 1 logged steps for 20 s at T = 1 s

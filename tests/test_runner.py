@@ -16,12 +16,13 @@ import pytest
 
 from aoa_ipp.simulate import simulate
 from pipeline.build import build_estimator, build_planner, build_scenario, config_hash
-from pipeline.log_format import TIMING_FIELDS
+from pipeline.cell import CELL_FORMAT, CellConflict, plan_cell, write_json_atomic
+from pipeline.execution import FAULT_ENV, MP_START_METHOD, batches, check_runner, parse_faults
+from pipeline.log_format import TIMING_FIELDS, run_file_name
 from pipeline.log_reader import read_run, step_messages_equal
+from pipeline.progress import Progress
+from pipeline.runner import Session, run_cell
 from pipeline.schema import resolve
-from pipeline.runner import (CELL_FORMAT, FAULT_ENV, MP_START_METHOD, CellConflict, Progress,
-                             Session, batches, check_runner, parse_faults, plan_cell, run_cell,
-                             run_file_name, write_json_atomic)
 
 VERSION_KEYS = {"python", "numpy", "scipy", "hydra-core", "mcap", "rerun-sdk", "aoa-ipp"}
 

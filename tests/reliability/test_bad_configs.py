@@ -31,7 +31,7 @@ from hypothesis import strategies as st
 from pipeline import build as B
 from pipeline import precheck as P
 from pipeline import schema as S
-from pipeline.runner import check_runner
+from pipeline.execution import check_runner
 
 from ._util import TINY, aoa_run
 

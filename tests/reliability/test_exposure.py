@@ -68,7 +68,8 @@ def code_strings_and_calls(path: Path):
 
 def test_sources_were_found():
     names = {p.relative_to(ROOT).as_posix() for p in SOURCES}
-    assert {"pipeline/runner.py", "pipeline/precheck.py", "analysis/rerun_view.py"} <= names
+    assert {"pipeline/runner.py", "pipeline/execution.py", "pipeline/precheck.py",
+            "analysis/rerun_view.py"} <= names
 
 
 # ------------------------------------------------------------------------------ Rerun
@@ -138,7 +139,7 @@ def test_no_source_starts_a_dask_cluster(cases):
 def test_dask_runner_only_connects_and_listens_nowhere(cases):
     psutil = pytest.importorskip("psutil")
     distributed = pytest.importorskip("distributed")
-    from pipeline.runner import _ExecutorHandle, check_runner
+    from pipeline.execution import ExecutorHandle, check_runner
 
     with cases("runner=dask without address is refused"):
         with pytest.raises(ValueError, match=r"^runner.address: required for runner=dask"):
@@ -156,7 +157,7 @@ def test_dask_runner_only_connects_and_listens_nowhere(cases):
                                       silence_logs=50) as cluster:
             before = listening()
             assert before and {ip for ip, _ in before} <= LOOPBACK  # the test's own scheduler
-            handle = _ExecutorHandle({"kind": "dask", "address": cluster.scheduler_address})
+            handle = ExecutorHandle({"kind": "dask", "address": cluster.scheduler_address})
             try:
                 assert handle.client.scheduler.address == cluster.scheduler_address
                 assert listening() == before
@@ -206,7 +207,7 @@ CONFIG_DIR_FILES = {
         "# @package _global_\nscenario:\n  beacons:\n    _target_: os.system\n",
         ["experiment=evil"]),
     "a planner option that is a _target_": (
-        "planner/evil.yaml", "defaults:\n  - /schema/planner/lsla@_here_\n  - _self_\n"
+        "planner/evil.yaml", "defaults:\n  - lsla\n  - _self_\n"
         "_target_: os.system\n", ["planner=evil"]),
     "an experiment file with a hydra callback": (
         "experiment/cb.yaml",

@@ -30,9 +30,9 @@ import shutil
 
 import pytest
 
+from pipeline.execution import FAULT_ENV
 from pipeline.log_format import iter_run_files, run_file_name
 from pipeline.log_reader import read_run
-from pipeline.runner import FAULT_ENV
 
 from ._util import (CELL_NAMES, RUNS, SWEEP, aoa_run, analyze, clean_env, identities,
                     identity, kill_group, metrics, metrics_core, ok_runs, read_record,
