@@ -6,6 +6,7 @@ Units: km, s, rad. States are ``(..., 3)`` arrays ``[x, y, phi]``; beacon positi
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import ClassVar
 
 import numpy as np
 
@@ -17,7 +18,19 @@ class ModelParams:
     """Immutable parameters of the vehicle and the AOA sensor (SPEC "Model").
 
     Defaults are the paper's scenario 1: V = 30 m/s, omega_max = 0.1 rad/s, T = 1 s.
+
+    It is also the state-space model the filters run on (:mod:`aoa_ipp.ukf`,
+    :mod:`aoa_ipp.estimators`): :meth:`transition` (Eq. 1), :meth:`measure` (Eq. 6),
+    :meth:`noise_variance` (Eq. 7), :attr:`Q`, and which quantities are angles
+    (:attr:`heading_is_angle`, :attr:`measurement_is_angle`: wrapped residuals, circular
+    means). Any object with these members can stand in for it in the filters — the tests
+    plug in a linear-Gaussian model whose Kalman filter is the exact oracle.
     """
+
+    #: state component 2 is an angle in [-pi, pi) (wrapped residuals, circular means)
+    heading_is_angle: ClassVar[bool] = True
+    #: measurements are angles in [-pi, pi)
+    measurement_is_angle: ClassVar[bool] = True
 
     V: float = 0.030
     T: float = 1.0
@@ -44,6 +57,18 @@ class ModelParams:
     def Q(self) -> np.ndarray:
         """Process noise covariance ``diag(q * T^2 / 2)``, shape (3, 3)."""
         return np.diag(np.asarray(self.q) * self.T**2 / 2.0)
+
+    def transition(self, state, omega):
+        """Eq. 1 without noise: :func:`kinematics`."""
+        return kinematics(state, omega, self)
+
+    def measure(self, state, beacons):
+        """Eq. 6 without noise: :func:`bearings`, shape (..., B)."""
+        return bearings(state, beacons)
+
+    def noise_variance(self, state, beacons):
+        """Eq. 7: :func:`measurement_variance`, the diagonal of R, shape (..., B)."""
+        return measurement_variance(state, beacons, self)
 
 
 def kinematics(state, omega, params: ModelParams):

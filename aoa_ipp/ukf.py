@@ -7,6 +7,12 @@ where ``L`` is the lower Cholesky factor of ``(n + lambda) P``.
 Angle handling: the heading mean and every bearing mean are :func:`circular_mean` taken
 relative to the central sigma point; every heading and bearing residual is wrapped.
 
+The model is any object with the members of :class:`aoa_ipp.model.ModelParams` the filter
+uses (``transition``, ``measure``, ``noise_variance``, ``Q``, ``heading_is_angle``,
+``measurement_is_angle``); with a model whose quantities are not angles the wrapping and
+circular means are skipped, and the filter is the plain UKF (exact on a linear-Gaussian
+model, where the tests compare it with the Kalman filter).
+
 Shapes: means ``(..., 3)``, covariances ``(..., 3, 3)``, sigma points ``(..., 7, 3)``,
 beacons ``(..., B, 2)``, bearings and heard masks ``(..., B)``. All leading dimensions
 broadcast. Every reduction is an explicit sum over a short axis, so the result for one
@@ -20,7 +26,7 @@ from functools import cached_property
 import numpy as np
 
 from .angles import circular_mean, wrap
-from .model import ModelParams, bearings, kinematics, measurement_variance
+from .model import ModelParams
 
 N_STATE = 3
 
@@ -111,8 +117,13 @@ def _raise_if_failed(ok, stage: str):
         raise CovarianceNotPositiveDefinite(stage, np.nonzero(~np.asarray(ok)))
 
 
-def sigma_points(mean, cov, ukf: UKFParams, check: bool = True):
-    """Scaled sigma points, shape (..., 7, 3): ``[m, m + L_k, m - L_k]`` (headings wrapped).
+def _heading_wraps(model) -> bool:
+    return model is None or model.heading_is_angle
+
+
+def sigma_points(mean, cov, ukf: UKFParams, check: bool = True, model=None):
+    """Scaled sigma points, shape (..., 7, 3): ``[m, m + L_k, m - L_k]`` (headings wrapped
+    unless ``model.heading_is_angle`` is False).
 
     With ``check`` a covariance that is not positive definite raises
     :class:`CovarianceNotPositiveDefinite`; without it those elements come back as NaN.
@@ -127,24 +138,29 @@ def sigma_points(mean, cov, ukf: UKFParams, check: bool = True):
     pts[..., 0, :] = mean
     pts[..., 1 : N_STATE + 1, :] = mean[..., None, :] + cols
     pts[..., N_STATE + 1 :, :] = mean[..., None, :] - cols
-    pts[..., 2] = wrap(pts[..., 2])
+    if _heading_wraps(model):
+        pts[..., 2] = wrap(pts[..., 2])
     return pts
 
 
-def state_mean(points, ukf: UKFParams):
+def state_mean(points, ukf: UKFParams, model=None):
     """Weighted mean of state sigma points (..., 7, 3) -> (..., 3); heading circular."""
     wm, _ = ukf.weights
     out = np.empty(points.shape[:-2] + (N_STATE,))
     out[..., 0] = (points[..., 0] * wm).sum(axis=-1)
     out[..., 1] = (points[..., 1] * wm).sum(axis=-1)
-    out[..., 2] = circular_mean(points[..., 2], wm)
+    if _heading_wraps(model):
+        out[..., 2] = circular_mean(points[..., 2], wm)
+    else:
+        out[..., 2] = (points[..., 2] * wm).sum(axis=-1)
     return out
 
 
-def state_residuals(points, mean):
+def state_residuals(points, mean, model=None):
     """``points - mean`` with the heading residual wrapped: (..., 7, 3)."""
     d = points - mean[..., None, :]
-    d[..., 2] = wrap(d[..., 2])
+    if _heading_wraps(model):
+        d[..., 2] = wrap(d[..., 2])
     return d
 
 
@@ -165,11 +181,11 @@ def predict(mean, cov, omega, model: ModelParams, ukf: UKFParams, check: bool = 
     cov (..., 3, 3), propagated sigma points (..., 7, 3)). The predicted covariance is
     ``sum Wc (X_i - m)(X_i - m)^T + Q``, symmetrized.
     """
-    pts = sigma_points(mean, cov, ukf, check=check)
+    pts = sigma_points(mean, cov, ukf, check=check, model=model)
     omega = np.asarray(omega, dtype=float)[..., None]
-    prop = kinematics(pts, omega, model)
-    m = state_mean(prop, ukf)
-    d = state_residuals(prop, m)
+    prop = model.transition(pts, omega)
+    m = state_mean(prop, ukf, model)
+    d = state_residuals(prop, m, model)
     P = symmetrize(weighted_outer(d, d, ukf.weights[1]) + model.Q)
     return m, P, prop
 
@@ -183,15 +199,19 @@ def _innovation_terms(mean, cov, heard, beacons, model, ukf, points, check):
     the update with only the heard beacons.
     """
     if points is None or ukf.redraw:
-        points = sigma_points(mean, cov, ukf, check=check)
+        points = sigma_points(mean, cov, ukf, check=check, model=model)
     wc = ukf.weights[1]
     heard = np.asarray(heard, dtype=bool)
     beacons = np.asarray(beacons, dtype=float)
-    Z = bearings(points, beacons[..., None, :, :])  # (..., 7, B)
-    zhat = circular_mean(Z, ukf.weights[0], axis=-2)
-    dz = wrap(Z - zhat[..., None, :]) * heard[..., None, :]
-    dx = state_residuals(points, mean)
-    R = measurement_variance(mean, beacons, model)
+    Z = model.measure(points, beacons[..., None, :, :])  # (..., 7, B)
+    if model.measurement_is_angle:
+        zhat = circular_mean(Z, ukf.weights[0], axis=-2)
+        dz = wrap(Z - zhat[..., None, :]) * heard[..., None, :]
+    else:
+        zhat = (Z * ukf.weights[0][:, None]).sum(axis=-2)
+        dz = (Z - zhat[..., None, :]) * heard[..., None, :]
+    dx = state_residuals(points, mean, model)
+    R = model.noise_variance(mean, beacons)
     B = R.shape[-1]
     eye = np.eye(B, dtype=bool)
     S = weighted_outer(dz, dz, wc)
@@ -200,6 +220,27 @@ def _innovation_terms(mean, cov, heard, beacons, model, ukf, points, check):
     # K = Pxz S^-1  <=>  S K^T = Pxz^T (S symmetric)
     K = np.swapaxes(_solve(S, np.swapaxes(Pxz, -1, -2)), -1, -2)
     return zhat, S, K
+
+
+def _cholesky_unrolled(A):
+    """Unrolled Cholesky factor of SPD ``A`` (..., n, n) as lists of (...) arrays.
+
+    Returns ``(L, inv_diag)``: ``L[i][j]`` (i >= j) the factor's entries and ``inv_diag[j]
+    = 1 / L[j][j]``; NaN where A is not positive definite. Each element of the batch is
+    factored independently of the rest (bit for bit).
+    """
+    n = A.shape[-1]
+    L = [[None] * n for _ in range(n)]
+    inv_diag = [None] * n
+    with np.errstate(invalid="ignore", divide="ignore"):
+        for j in range(n):
+            d = A[..., j, j] - sum(L[j][k] * L[j][k] for k in range(j)) if j else A[..., j, j]
+            inv_diag[j] = 1.0 / np.sqrt(np.where(d > 0, d, np.nan))
+            for i in range(j + 1, n):
+                off = A[..., i, j] - sum(L[i][k] * L[j][k] for k in range(j)) if j else A[..., i, j]
+                L[i][j] = off * inv_diag[j]
+            L[j][j] = 1.0 / inv_diag[j]
+    return L, inv_diag
 
 
 def _solve(A, b):
@@ -215,16 +256,8 @@ def _solve(A, b):
     n = A.shape[-1]
     if n == 0:
         return np.zeros(np.broadcast_shapes(A.shape[:-2], b.shape[:-2]) + b.shape[-2:])
-    L = [[None] * n for _ in range(n)]
-    inv_diag = [None] * n
+    L, inv_diag = _cholesky_unrolled(A)
     with np.errstate(invalid="ignore", divide="ignore"):
-        for j in range(n):
-            d = A[..., j, j] - sum(L[j][k] * L[j][k] for k in range(j)) if j else A[..., j, j]
-            inv_diag[j] = 1.0 / np.sqrt(np.where(d > 0, d, np.nan))
-            for i in range(j + 1, n):
-                off = A[..., i, j] - sum(L[i][k] * L[j][k] for k in range(j)) if j else A[..., i, j]
-                L[i][j] = off * inv_diag[j]
-            L[j][j] = 1.0 / inv_diag[j]
         y = [None] * n
         for i in range(n):  # L y = b
             acc = b[..., i, :]
@@ -262,12 +295,59 @@ def update(mean, cov, z, heard, beacons, model: ModelParams, ukf: UKFParams,
     ``z`` entries of unheard beacons are ignored (they may be NaN). R(x) is evaluated at
     the predicted mean. Returns (mean (..., 3) with heading wrapped, cov (..., 3, 3)).
     """
+    m, P, _, _ = update_with_innovation(mean, cov, z, heard, beacons, model, ukf, points, check)
+    return m, P
+
+
+def update_with_innovation(mean, cov, z, heard, beacons, model: ModelParams, ukf: UKFParams,
+                           points=None, check: bool = True):
+    """:func:`update` that also returns its innovation and innovation covariance.
+
+    Returns ``(mean (..., 3), cov (..., 3, 3), innovation (..., B), S (..., B, B))``: the
+    innovation ``nu = wrap(z - zhat)`` is 0 for unheard beacons, whose rows and columns of
+    S are those of the identity, so :func:`innovation_statistics` of them is that of the
+    heard beacons alone.
+    """
     heard = np.asarray(heard, dtype=bool)
     zhat, S, K = _innovation_terms(mean, cov, heard, beacons, model, ukf, points, check)
-    innovation = np.where(heard, wrap(np.where(heard, z, 0.0) - zhat), 0.0)
+    residual = np.where(heard, z, 0.0) - zhat
+    if model.measurement_is_angle:
+        residual = wrap(residual)
+    innovation = np.where(heard, residual, 0.0)
     m = mean + (K * innovation[..., None, :]).sum(axis=-1)
-    m[..., 2] = wrap(m[..., 2])
+    if _heading_wraps(model):
+        m[..., 2] = wrap(m[..., 2])
     P = symmetrize(cov - K @ S @ np.swapaxes(K, -1, -2))
     if check:
         _raise_if_failed(cholesky3(P)[1], "update")
-    return m, P
+    return m, P, innovation, S
+
+
+def innovation_statistics(innovation, S, heard):
+    """NIS ``nu^T S^-1 nu`` and ``log det S`` over the heard beacons.
+
+    Shapes: innovation (..., B), S (..., B, B), heard (..., B) -> (nis (...), logdet (...),
+    dof (...) int = number of heard beacons). Unheard beacons must carry a zero innovation
+    and identity rows/columns in S (as :func:`update_with_innovation` returns them), so they
+    add nothing. ``nis`` is NaN where no beacon is heard or S is not positive definite; a
+    consistent filter's NIS is chi-square with ``dof`` degrees of freedom.
+    """
+    innovation = np.asarray(innovation, dtype=float)
+    S = np.asarray(S, dtype=float)
+    dof = np.asarray(heard, dtype=bool).sum(axis=-1)
+    B = S.shape[-1]
+    if B == 0:
+        shape = innovation.shape[:-1]
+        return np.full(shape, np.nan), np.zeros(shape), dof
+    L, inv_diag = _cholesky_unrolled(S)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        y = [None] * B  # L y = nu, nis = |y|^2
+        for i in range(B):
+            acc = innovation[..., i]
+            for k in range(i):
+                acc = acc - L[i][k] * y[k]
+            y[i] = acc * inv_diag[i]
+        nis = sum(y[i] * y[i] for i in range(B))
+        logdet = -2.0 * sum(np.log(inv_diag[i]) for i in range(B))
+    nis = np.where(dof > 0, nis, np.nan)
+    return nis, logdet, dof
