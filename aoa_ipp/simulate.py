@@ -6,8 +6,9 @@ beacons heard at k+1 are measured (Eq. 4-7, noise at the true distance) and the 
 updates. k = 0 is the prior: no measurement is taken.
 
 Randomness: run ``i`` of seed ``s`` owns ``SeedSequence(s, spawn_key=(i,))`` — the i-th
-child of ``SeedSequence(s).spawn(runs)`` — split into five streams (initial error, beacon
-paths, process noise, measurement noise, planner). So run i is the same whether simulated
+child of ``SeedSequence(s).spawn(runs)`` — split into six streams (initial error, beacon
+paths, process noise, measurement noise, planner, estimator). Streams are children by
+index, so appending one leaves the others unchanged. So run i is the same whether simulated
 alone or in any batch, and sees the same beacons and noises under every planner (common
 random numbers).
 """
@@ -22,9 +23,12 @@ from .beacons import RandomWaypointBeacons, StationaryBeacons, active_mask
 from .model import ModelParams, bearings, kinematics, measurement_variance
 from .planners.base import Belief, Planner
 from .trajectory import Trajectory
-from .ukf import CovarianceNotPositiveDefinite, UKFParams, cholesky3, predict, update
+from .estimators.base import Estimator, keep_where
+from .estimators.ukf import as_estimator
+from .ukf import CovarianceNotPositiveDefinite, UKFParams, cholesky3
 
-STREAMS = ("initial", "beacons", "process", "measurement", "planner")
+#: The named random streams of a run, by index (append new ones at the end only).
+STREAMS = ("initial", "beacons", "process", "measurement", "planner", "estimator")
 
 
 @dataclass(frozen=True)
@@ -83,7 +87,7 @@ class Scenario:
 
 
 def run_streams(seed: int, run: int) -> dict[str, np.random.Generator]:
-    """The five named random streams of run ``run`` (see module docstring)."""
+    """The named random streams of run ``run`` (see module docstring)."""
     children = np.random.SeedSequence(int(seed), spawn_key=(int(run),)).spawn(len(STREAMS))
     return {name: np.random.default_rng(child) for name, child in zip(STREAMS, children)}
 
@@ -102,14 +106,23 @@ def _draw_run(scenario: Scenario, streams) -> dict[str, np.ndarray]:
     }
 
 
-def simulate(scenario: Scenario, planner: Planner, ukf: UKFParams, seed: int, runs) -> Trajectory:
+def simulate(scenario: Scenario, planner: Planner, estimator: Estimator | UKFParams, seed: int,
+             runs, lookahead_ukf: UKFParams | None = None) -> Trajectory:
     """Simulate the closed loop for the runs ``runs`` (run indices) in one batch.
+
+    ``estimator`` is any :class:`aoa_ipp.estimators.Estimator`, or a :class:`UKFParams`
+    for the UKF with those parameters. The planner plans from the estimator's Gaussian
+    summary with the UKF parameters ``lookahead_ukf`` (default: the estimator's
+    :attr:`~aoa_ipp.estimators.Estimator.lookahead_ukf`).
 
     Returns a :class:`Trajectory` with N = len(runs). A run whose filter covariance stops
     being positive definite (or whose estimate is not finite) is stopped at that step:
     its ``error`` names the run, step and stage, ``failed_step`` records the step, and its
-    arrays from that step on repeat its last good values; the other runs are unaffected.
+    arrays from that step on repeat its last good values (NIS NaN); the other runs are
+    unaffected.
     """
+    estimator = as_estimator(estimator)
+    ukf = estimator.lookahead_ukf if lookahead_ukf is None else lookahead_ukf
     runs = np.asarray(list(runs), dtype=int)
     if runs.ndim != 1 or runs.size == 0:
         raise ValueError("simulate needs at least one run index")
@@ -136,12 +149,15 @@ def simulate(scenario: Scenario, planner: Planner, ukf: UKFParams, seed: int, ru
         objective=np.empty((N, K + 1)), decision_time_s=np.empty((N, K + 1)),
         plan=np.empty((N, K + 1, P, 2)), error=[None] * N,
         failed_step=np.full(N, -1, dtype=int),
+        nis=np.full((N, K + 1), np.nan), nis_dof=np.zeros((N, K + 1), dtype=int),
     )
     out.truth[:, 0] = scenario.x0
     out.truth[:, 0, 2] = wrap(scenario.x0[2])
-    mean = scenario.x0 + np.stack([d["initial_error"] for d in draws])
-    mean[:, 2] = wrap(mean[:, 2])
-    cov = np.broadcast_to(scenario.P0, (N, 3, 3)).copy()
+    mean0 = scenario.x0 + np.stack([d["initial_error"] for d in draws])
+    mean0[:, 2] = wrap(mean0[:, 2])
+    filt, summary = estimator.init_state(mean0, scenario.P0, [s["estimator"] for s in streams],
+                                         model)
+    mean, cov = summary.mean, summary.cov
     out.estimate[:, 0], out.covariance[:, 0] = mean, cov
 
     state = planner.init_state([s["planner"] for s in streams], model)
@@ -164,18 +180,18 @@ def simulate(scenario: Scenario, planner: Planner, ukf: UKFParams, seed: int, ru
                  + np.sqrt(measurement_variance(truth, b_next, model)) * meas_noise[:, k + 1])
         out.bearings[:, k + 1] = np.where(heard[:, k + 1], z, np.nan)
 
-        m_pred, P_pred, pts = predict(mean, cov, decision.omega, model, ukf, check=False)
-        m_new, P_new = update(m_pred, P_pred, z, heard[:, k + 1], b_next, model, ukf,
-                              points=pts, check=False)
-        ok = cholesky3(P_new)[1] & np.all(np.isfinite(m_new), axis=-1)
-        newly = ~ok & ~failed
+        new_filt, step = estimator.step(filt, decision.omega, z, heard[:, k + 1], b_next, model)
+        newly = ~step.ok & ~failed
         for i in np.flatnonzero(newly):
             exc = CovarianceNotPositiveDefinite("filter", (np.array([i]),), runs=[runs[i]])
             out.error[i] = f"{exc} at step {k + 1}"
             out.failed_step[i] = k + 1
         failed |= newly
         # A failed run keeps its last good belief so the batch stays well defined.
-        mean = np.where(failed[:, None], mean, m_new)
-        cov = np.where(failed[:, None, None], cov, P_new)
+        filt = keep_where(failed, filt, new_filt)
+        mean = np.where(failed[:, None], mean, step.mean)
+        cov = np.where(failed[:, None, None], cov, step.cov)
         out.estimate[:, k + 1], out.covariance[:, k + 1] = mean, cov
+        out.nis[:, k + 1] = np.where(failed, np.nan, step.nis)
+        out.nis_dof[:, k + 1] = np.where(failed, 0, step.nis_dof)
     return out

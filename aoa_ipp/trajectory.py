@@ -42,6 +42,11 @@ class Trajectory:
         fault that stopped it (e.g. :class:`aoa_ipp.ukf.CovarianceNotPositiveDefinite`);
         a failed run's arrays hold finite values only up to ``failed_step``.
     failed_step : (N,) int — step at which a run failed, -1 where it completed.
+    nis : (N, K+1) float — normalized innovation squared of the update at step k over the
+        beacons heard (docs/MODEL.md §Metrics); NaN where none was heard (all of k = 0)
+        and from a failed run's ``failed_step`` on.
+    nis_dof : (N, K+1) int — its degrees of freedom, the number of beacons heard
+        (0 where ``nis`` is NaN).
     """
 
     run_index: np.ndarray
@@ -58,6 +63,8 @@ class Trajectory:
     plan: np.ndarray
     error: list = field(default_factory=list)
     failed_step: np.ndarray | None = None
+    nis: np.ndarray | None = None
+    nis_dof: np.ndarray | None = None
 
     @property
     def n_runs(self) -> int:
