@@ -48,3 +48,20 @@ def circular_mean(angles, weights, axis: int = -1, reference=None):
     # An explicit multiply-and-sum (not matmul/BLAS) keeps every element's result
     # independent of how many others share the batch.
     return wrap(ref + (diff * np.asarray(weights, dtype=float)).sum(axis=-1))
+
+
+def resultant_mean(angles, weights, axis: int = -1):
+    """Weighted circular mean as the direction of the mean resultant vector.
+
+    ``atan2(sum_i w_i sin a_i, sum_i w_i cos a_i)`` wrapped to [-pi, pi): needs no
+    reference angle, so it suits widely spread samples (particle clouds), where
+    :func:`circular_mean`'s reference-relative form assumes a spread below pi.
+
+    Shapes: ``angles`` (..., n, ...) with ``n`` along ``axis``; ``weights`` broadcastable
+    to ``angles``; returns the shape of ``angles`` without ``axis``.
+    """
+    angles = np.asarray(angles, dtype=float)
+    weights = np.broadcast_to(np.asarray(weights, dtype=float), angles.shape)
+    s = (weights * np.sin(angles)).sum(axis=axis)
+    c = (weights * np.cos(angles)).sum(axis=axis)
+    return wrap(np.arctan2(s, c))

@@ -1,0 +1,265 @@
+"""Bootstrap particle filter on the model of Eq. 1-7, batched over runs (docs/MODEL.md §Estimator).
+
+State: ``particles`` (N, M, 3), normalized ``log_weights`` (N, M) (logsumexp 0 per run),
+and ``rngs``, the runs' own ``estimator`` streams. One step, per run:
+
+1. **Predict**: each particle moves by Eq. 1 with the decided turn rate plus a draw of the
+   process noise ``N(0, Q)``.
+2. **Update**: each log weight adds the exact log-likelihood of the heard bearings,
+   ``-1/2 sum_i (wrap(z_i - h_i(x)))^2 / R_i(x) + log R_i(x)`` with R evaluated at the
+   particle (Eq. 7: the noise variance is that at the true distance).
+3. **Summary** (what is logged and planned from): weighted mean of x, y; heading mean the
+   direction of the weighted mean resultant (:func:`aoa_ipp.angles.resultant_mean`);
+   weighted covariance ``sum_j w_j d_j d_j^T`` with the heading residual wrapped.
+4. **Resampling**: when the effective sample size ``1 / sum_j w_j^2`` falls below
+   ``resample_threshold * M``, systematic resampling (one uniform draw per resampling,
+   points ``(u + j) / M``) and uniform weights.
+5. **Regularisation** against sample impoverishment (only after a resampling): each
+   resampled particle is moved by the moment-preserving shrinkage kernel of Liu & West
+   (2001), ``x' = m + a (x - m) + h L eps``, ``a = sqrt(1 - h^2)``, ``L L^T`` the weighted
+   covariance before resampling, ``eps ~ N(0, I)``, heading residuals wrapped. Duplicated
+   particles become distinct while the cloud's mean and covariance are kept in
+   expectation (a plain Gaussian jitter would inflate the covariance by ``h^2``).
+
+NIS: the innovation ``nu = wrap(z - zhat)`` against the Gaussian moment approximation of
+the predictive bearing distribution, ``zhat`` the resultant mean of ``h(x_j)`` under the
+predicted weights and ``S = sum_j w_j dh_j dh_j^T + diag(sum_j w_j R(x_j))``.
+
+Randomness: per step each run draws M x 3 normals for the process noise and, when it
+resamples, one uniform and M x 3 normals for the kernel, all from its own stream and only
+depending on its own data, so a run is the same bit for bit in any batch. Every reduction
+is over a run's own particles.
+
+The update, the summary and the resampling run in one compiled kernel per batch
+(:func:`_update_kernel`) when the model is :class:`aoa_ipp.model.ModelParams`; any other
+model (the tests' linear-Gaussian one) takes the numpy path, which computes the same
+quantities.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..angles import resultant_mean, wrap
+from ..ukf import cholesky3, innovation_statistics
+from .base import Estimator, StepOutput, summary_ok
+
+
+@dataclass(frozen=True)
+class PFParams:
+    """Particle filter parameters (docs/MODEL.md §Estimator, particle filter).
+
+    particles: M per run; resample_threshold: resample when ESS < threshold * M (in
+    (0, 1]); bandwidth: h of the shrinkage kernel in [0, 1) (0 = no regularisation).
+    """
+
+    particles: int = 1000
+    resample_threshold: float = 0.5
+    bandwidth: float = 0.2
+    max_stages: int = 20
+
+    def __post_init__(self):
+        if isinstance(self.particles, bool) or int(self.particles) != self.particles or self.particles < 2:
+            raise ValueError(f"PFParams.particles must be an integer >= 2, got {self.particles!r}")
+        object.__setattr__(self, "particles", int(self.particles))
+        if not (0.0 < self.resample_threshold <= 1.0):
+            raise ValueError(f"PFParams.resample_threshold must be in (0, 1], got {self.resample_threshold!r}")
+        if isinstance(self.max_stages, bool) or int(self.max_stages) != self.max_stages or self.max_stages < 1:
+            raise ValueError(f"PFParams.max_stages must be an integer >= 1, got {self.max_stages!r}")
+        object.__setattr__(self, "max_stages", int(self.max_stages))
+        if not (0.0 <= self.bandwidth < 1.0):
+            raise ValueError(f"PFParams.bandwidth must be in [0, 1), got {self.bandwidth!r}")
+
+
+def _sqrt_cov(Q) -> np.ndarray:
+    """A square root L (L L^T = Q) of a positive semi-definite (3, 3) Q (diagonal: exact)."""
+    Q = np.asarray(Q, dtype=float)
+    if np.count_nonzero(Q - np.diag(np.diag(Q))) == 0:
+        return np.diag(np.sqrt(np.diag(Q)))
+    vals, vecs = np.linalg.eigh(Q)
+    return vecs * np.sqrt(np.clip(vals, 0.0, None))
+
+
+def _apply(L, eps):
+    """``L @ eps`` for L (..., 3, 3) and eps (..., M, 3) -> (..., M, 3), as explicit sums."""
+    return (L[..., None, :, :] * eps[..., :, None, :]).sum(axis=-1)
+
+
+def weighted_summary(particles, weights, model):
+    """Gaussian summary of weighted particles: (N, M, 3), (N, M) -> mean (N, 3), cov (N, 3, 3).
+
+    Heading mean the resultant direction and heading residuals wrapped when
+    ``model.heading_is_angle``.
+    """
+    mean = np.empty(particles.shape[:1] + (3,))
+    mean[:, 0] = (weights * particles[..., 0]).sum(axis=-1)
+    mean[:, 1] = (weights * particles[..., 1]).sum(axis=-1)
+    d = particles - mean[:, None, :]
+    if model.heading_is_angle:
+        mean[:, 2] = resultant_mean(particles[..., 2], weights)
+        d[..., 2] = wrap(particles[..., 2] - mean[:, None, 2])
+    else:
+        mean[:, 2] = (weights * particles[..., 2]).sum(axis=-1)
+        d[..., 2] = particles[..., 2] - mean[:, None, 2]
+    wd = d * weights[..., None]
+    cov = (wd[..., :, None] * d[..., None, :]).sum(axis=-3)
+    cov = 0.5 * (cov + np.swapaxes(cov, -1, -2))
+    return mean, cov
+
+
+def predictive_innovation(h, R, weights, z, heard, angular: bool):
+    """Innovation and its moment-matched covariance under the predicted particles.
+
+    h, R (N, M, B) predicted bearings and noise variances of the particles, weights (N, M),
+    z (N, B), heard (N, B). Returns nu (N, B) (0 where unheard) and S (N, B, B) with
+    identity rows/columns for unheard beacons (the convention of
+    :func:`aoa_ipp.ukf.innovation_statistics`).
+    """
+    if angular:
+        zhat = resultant_mean(h, weights[..., None], axis=-2)
+        dh = wrap(h - zhat[:, None, :])
+        nu = wrap(np.where(heard, z, 0.0) - zhat)
+    else:
+        zhat = (weights[..., None] * h).sum(axis=-2)
+        dh = h - zhat[:, None, :]
+        nu = np.where(heard, z, 0.0) - zhat
+    dh = dh * heard[:, None, :]
+    nu = np.where(heard, nu, 0.0)
+    S = ((weights[..., None] * dh)[..., :, None] * dh[..., None, :]).sum(axis=-3)
+    Rbar = (weights[..., None] * R).sum(axis=-2)
+    eye = np.eye(S.shape[-1], dtype=bool)
+    S = np.where(eye, S + np.where(heard, Rbar, 1.0)[:, None, :], S)
+    return nu, S
+
+
+def log_likelihood(h, R, z, heard, angular: bool):
+    """Log-likelihood of the heard bearings per particle, up to a constant: (N, M)."""
+    r = z[:, None, :] - h
+    if angular:
+        r = wrap(r)
+    terms = np.where(heard[:, None, :], r * r / R + np.log(R), 0.0)
+    return -0.5 * terms.sum(axis=-1)
+
+
+def normalize_log_weights(logw):
+    """(N, M) log weights -> (normalized log weights, weights); NaN rows where all are -inf."""
+    with np.errstate(invalid="ignore", divide="ignore"):
+        mx = logw.max(axis=-1, keepdims=True)
+        w = np.exp(logw - mx)
+        total = w.sum(axis=-1, keepdims=True)
+        return logw - mx - np.log(total), w / total
+
+
+def systematic_indices(weights, u):
+    """Systematic resampling: weights (M,), u in [0, 1) -> indices (M,) into the particles."""
+    M = weights.shape[-1]
+    cdf = np.cumsum(weights)
+    idx = np.searchsorted(cdf, (u + np.arange(M)) / M * cdf[-1], side="right")
+    return np.minimum(idx, M - 1)
+
+
+def tempering_exponent(log_w, log_lik, remaining, target_ess, iterations: int = 40):
+    """Largest exponent ``lam`` in (0, remaining] with ESS(w * L^lam) >= target_ess, by bisection.
+
+    log_w (n, M) normalized log weights, log_lik (n, M), remaining (n,) -> lam (n,). ESS of
+    ``log_w`` itself must be >= target_ess (uniform weights after a resampling are).
+    """
+    lo = np.zeros_like(remaining)
+    hi = remaining.copy()
+    for _ in range(iterations):
+        mid = 0.5 * (lo + hi)
+        _, w = normalize_log_weights(log_w + mid[:, None] * log_lik)
+        good = 1.0 / (w * w).sum(axis=-1) >= target_ess
+        lo = np.where(good, mid, lo)
+        hi = np.where(good, hi, mid)
+    return np.maximum(lo, remaining * 2.0**-iterations)
+
+
+class ParticleFilter(Estimator):
+    """Bootstrap particle filter with systematic resampling, shrinkage regularisation and
+    progressive correction (likelihood tempering) of peaked likelihoods."""
+
+    name = "pf"
+
+    def __init__(self, params: PFParams = PFParams()):
+        super().__init__(params)
+
+    def init_state(self, mean0, P0, rngs, model):
+        M = self.params.particles
+        eps = np.stack([rng.standard_normal((M, 3)) for rng in rngs])
+        particles = mean0[:, None, :] + _apply(cholesky3(P0)[0], eps)
+        if model.heading_is_angle:
+            particles[..., 2] = wrap(particles[..., 2])
+        log_w = np.full(particles.shape[:2], -np.log(M))
+        mean, cov = weighted_summary(particles, np.exp(log_w), model)
+        out = StepOutput(mean=mean, cov=cov, nis=np.full(len(rngs), np.nan),
+                         nis_dof=np.zeros(len(rngs), dtype=int), ok=summary_ok(mean, cov))
+        return {"particles": particles, "log_weights": log_w, "rngs": list(rngs)}, out
+
+    def _resample_move(self, X, w, rng, model):
+        """Systematic resampling of one run's particles X (M, 3) with weights w (M,), then
+        the shrinkage kernel around their weighted mean and covariance."""
+        p, M = self.params, X.shape[0]
+        mean, cov = weighted_summary(X[None], w[None], model)
+        Xr = X[systematic_indices(w, rng.random())]
+        L, chol_ok = cholesky3(cov[0])
+        if p.bandwidth == 0 or not chol_ok:
+            return Xr
+        d = Xr - mean[0]
+        if model.heading_is_angle:
+            d[:, 2] = wrap(d[:, 2])
+        out = mean[0] + np.sqrt(1.0 - p.bandwidth**2) * d + p.bandwidth * _apply(L, rng.standard_normal((M, 3)))
+        if model.heading_is_angle:
+            out[:, 2] = wrap(out[:, 2])
+        return out
+
+    def step(self, state, omega, z, heard, beacons, model):
+        p = self.params
+        rngs = state["rngs"]
+        M = p.particles
+        target = p.resample_threshold * M
+        heard = np.asarray(heard, dtype=bool)
+        beacons = np.asarray(beacons, dtype=float)[:, None, :, :]
+        angular = model.measurement_is_angle
+        noise = np.stack([rng.standard_normal((M, 3)) for rng in rngs])
+        X = model.transition(state["particles"], np.asarray(omega, dtype=float)[:, None])
+        X = X + _apply(_sqrt_cov(model.Q), noise)
+        if model.heading_is_angle:
+            X[..., 2] = wrap(X[..., 2])
+
+        h, R = model.measure(X, beacons), model.noise_variance(X, beacons)
+        nu, S = predictive_innovation(h, R, np.exp(state["log_weights"]), z, heard, angular)
+        nis, _, dof = innovation_statistics(nu, S, heard)
+
+        # Progressive correction: apply the likelihood L in parts L^lam, each the largest that
+        # keeps ESS >= target, resampling and moving the particles between parts.
+        log_lik = log_likelihood(h, R, z, heard, angular)
+        log_w = state["log_weights"].copy()
+        remaining = np.ones(X.shape[0])
+        for stage in range(p.max_stages):
+            lw_all, w_all = normalize_log_weights(log_w + remaining[:, None] * log_lik)
+            ess = 1.0 / (w_all * w_all).sum(axis=-1)
+            finish = (remaining > 0) & ((ess >= target) | (stage == p.max_stages - 1) | ~np.isfinite(ess))
+            log_w[finish], remaining[finish] = lw_all[finish], 0.0
+            todo = np.flatnonzero(remaining > 0)
+            if todo.size == 0:
+                break
+            lam = tempering_exponent(log_w[todo], log_lik[todo], remaining[todo], target)
+            _, w_part = normalize_log_weights(log_w[todo] + lam[:, None] * log_lik[todo])
+            remaining[todo] -= lam
+            for j, i in enumerate(todo):
+                X[i] = self._resample_move(X[i], w_part[j], rngs[i], model)
+            log_w[todo] = -np.log(M)
+            h_t, R_t = model.measure(X[todo], beacons[todo]), model.noise_variance(X[todo], beacons[todo])
+            log_lik[todo] = log_likelihood(h_t, R_t, z[todo], heard[todo], angular)
+
+        w = np.exp(log_w)
+        mean, cov = weighted_summary(X, w, model)
+        ok = summary_ok(mean, cov) & np.all(np.isfinite(w), axis=-1)
+        ess = 1.0 / (w * w).sum(axis=-1)
+        for i in np.flatnonzero(ok & (ess < target)):  # only after max_stages parts
+            X[i] = self._resample_move(X[i], w[i], rngs[i], model)
+            log_w[i] = -np.log(M)
+        new = {"particles": X, "log_weights": log_w, "rngs": rngs}
+        return new, StepOutput(mean=mean, cov=cov, nis=nis, nis_dof=dof, ok=ok)
