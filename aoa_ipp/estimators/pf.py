@@ -159,7 +159,7 @@ def systematic_indices(weights, u):
     return np.minimum(idx, M - 1)
 
 
-def tempering_exponent(log_w, log_lik, remaining, target_ess, iterations: int = 40):
+def tempering_exponent(log_w, log_lik, remaining, target_ess, iterations: int = 14):
     """Largest exponent ``lam`` in (0, remaining] with ESS(w * L^lam) >= target_ess, by bisection.
 
     log_w (n, M) normalized log weights, log_lik (n, M), remaining (n,) -> lam (n,). ESS of

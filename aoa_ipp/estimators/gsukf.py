@@ -1,0 +1,234 @@
+"""Gaussian-sum UKF: a bank of UKFs over a split of the prior (docs/MODEL.md §Estimator).
+
+State: component means (N, C, 3), covariances (N, C, 3, 3) and normalized log weights
+(N, C) (``-inf`` marks a pruned or merged component).
+
+**Split of the prior** (:func:`split_prior`): the position part of ``N(mean0, P0)`` is
+split on a ``grid x grid`` lattice in the whitened position coordinates. Along each axis
+the lattice points are ``c_j = s_j sqrt((1 - spread^2) / var_s)``, ``s_j = j - (grid-1)/2``
+with binomial weights ``C(grid-1, j) / 2^(grid-1)`` (variance ``var_s = (grid-1)/4``); a
+component sits at ``mean0 + G Lp c`` (``Lp Lp^T = Pp`` the position block of P0,
+``G = P0[:, :2] Pp^-1`` carries the heading along by its regression on the position) with
+covariance ``P0 - (1 - spread^2) P0[:, :2] Pp^-1 P0[:2, :]``. The mixture has exactly the
+prior's mean and covariance; each component's position standard deviations are ``spread``
+times the prior's. ``grid = 1`` is the prior itself (one component).
+
+**Step**: every component is predicted and updated by :func:`aoa_ipp.ukf.predict` and
+:func:`aoa_ipp.ukf.update_with_innovation` — today's UKF — and its weight multiplied by its
+innovation likelihood ``N(nu; 0, S)`` (wrapped bearing residuals). Components whose weight
+falls below ``prune`` are dropped; then, heaviest first, each component absorbs every other
+whose mean lies within squared Mahalanobis distance ``merge`` under its covariance (moment
+matching, heading residuals wrapped). A component whose covariance stops being positive
+definite is dropped; the run fails only when none is left.
+
+**Summary** (logged and planned from): the moment-matched Gaussian of the mixture, the
+heading mean relative to the heaviest component's; with one component left, that component
+itself (so with ``grid = 1`` this filter is the UKF bit for bit).
+
+**NIS**: of the mixture's predictive innovation: ``nu = sum_c w_c nu_c``, ``S = sum_c w_c
+(S_c + (nu_c - nu)(nu_c - nu)^T)`` with the predicted weights.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from math import comb
+
+import numpy as np
+
+from ..angles import circular_mean, wrap
+from ..ukf import UKFParams, cholesky3, innovation_statistics, predict, update_with_innovation
+from .base import Estimator, StepOutput, summary_ok
+
+
+@dataclass(frozen=True)
+class GSUKFParams:
+    """Gaussian-sum UKF parameters: the component UKF's (also the planners' look-ahead) and
+    the split, pruning and merging of the bank (see the module docstring)."""
+
+    alpha: float = 1.0
+    beta: float = 2.0
+    kappa: float = 0.0
+    redraw: bool = True
+    grid: int = 3
+    spread: float = 0.5
+    prune: float = 1e-3
+    merge: float = 1.0
+
+    def __post_init__(self):
+        UKFParams(self.alpha, self.beta, self.kappa, self.redraw)  # validates those four
+        if isinstance(self.grid, bool) or int(self.grid) != self.grid or self.grid < 1:
+            raise ValueError(f"GSUKFParams.grid must be an integer >= 1, got {self.grid!r}")
+        object.__setattr__(self, "grid", int(self.grid))
+        if not (0.0 < self.spread <= 1.0):
+            raise ValueError(f"GSUKFParams.spread must be in (0, 1], got {self.spread!r}")
+        if not (0.0 <= self.prune < 1.0):
+            raise ValueError(f"GSUKFParams.prune must be in [0, 1), got {self.prune!r}")
+        if not (np.isfinite(self.merge) and self.merge >= 0.0):
+            raise ValueError(f"GSUKFParams.merge must be finite and >= 0, got {self.merge!r}")
+
+    @property
+    def ukf(self) -> UKFParams:
+        return UKFParams(self.alpha, self.beta, self.kappa, self.redraw)
+
+
+def split_prior(mean0, P0, grid: int, spread: float, model):
+    """Split ``N(mean0[i], P0)`` into ``grid^2`` components (module docstring).
+
+    mean0 (N, 3), P0 (3, 3) -> (means (N, C, 3), covs (C, 3, 3), weights (C,)), C = grid^2.
+    """
+    mean0 = np.asarray(mean0, dtype=float)
+    P0 = np.asarray(P0, dtype=float)
+    if grid == 1:
+        return mean0[:, None, :].copy(), P0[None].copy(), np.ones(1)
+    s = np.arange(grid) - (grid - 1) / 2.0
+    b = np.array([comb(grid - 1, j) for j in range(grid)], dtype=float) / 2.0 ** (grid - 1)
+    c = s * np.sqrt((1.0 - spread**2) / ((grid - 1) / 4.0))
+    ca, cb = np.meshgrid(c, c, indexing="ij")
+    u = np.stack([ca.ravel(), cb.ravel()], axis=-1)                  # (C, 2) whitened offsets
+    weights = np.outer(b, b).ravel()
+    Pp = P0[:2, :2]
+    G = P0[:, :2] @ np.linalg.inv(Pp)                                  # (3, 2)
+    offsets = u @ np.linalg.cholesky(Pp).T @ G.T                       # (C, 3)
+    covs = P0 - (1.0 - spread**2) * (G @ P0[:2, :])
+    covs = np.broadcast_to(0.5 * (covs + covs.T), (len(weights), 3, 3)).copy()
+    means = mean0[:, None, :] + offsets[None]
+    if model.heading_is_angle:
+        means[..., 2] = wrap(means[..., 2])
+    return means, covs, weights
+
+
+def _residuals(means, center, model):
+    """``means - center`` over the last axis with the heading residual wrapped if it is an angle."""
+    d = means - center
+    if model.heading_is_angle:
+        d[..., 2] = wrap(d[..., 2])
+    return d
+
+
+def moment_match(means, covs, weights, model, reference):
+    """One Gaussian with the moments of a mixture: (..., C, 3), (..., C, 3, 3), (..., C) -> ((..., 3), (..., 3, 3)).
+
+    ``weights`` need not sum to 1 (they are normalized); zero weights drop a component
+    (its mean and covariance may be anything finite or not). ``reference`` (..., 3): the
+    heading of the mean is taken relative to ``reference[..., 2]``.
+    """
+    use = weights > 0
+    w = np.where(use, weights, 0.0)
+    w = w / w.sum(axis=-1, keepdims=True)
+    m_safe = np.where(use[..., None], means, reference[..., None, :])
+    P_safe = np.where(use[..., None, None], covs, 0.0)
+    mean = np.empty(means.shape[:-2] + (3,))
+    mean[..., :2] = (w[..., None] * m_safe[..., :2]).sum(axis=-2)
+    if model.heading_is_angle:
+        mean[..., 2] = circular_mean(m_safe[..., 2], w, reference=reference[..., 2])
+    else:
+        mean[..., 2] = (w * m_safe[..., 2]).sum(axis=-1)
+    d = _residuals(m_safe, mean[..., None, :], model)
+    spread = d[..., :, None] * d[..., None, :]
+    cov = (w[..., None, None] * (P_safe + spread)).sum(axis=-3)
+    return mean, 0.5 * (cov + np.swapaxes(cov, -1, -2))
+
+
+def _normalize(log_w):
+    """Normalize log weights over the last axis (``-inf`` stays ``-inf``)."""
+    with np.errstate(invalid="ignore", divide="ignore"):
+        mx = log_w.max(axis=-1, keepdims=True)
+        total = np.exp(log_w - mx).sum(axis=-1, keepdims=True)
+        return log_w - mx - np.log(total)
+
+
+class GaussianSumUKF(Estimator):
+    """A bank of UKFs over a split prior, weighted by their innovation likelihoods."""
+
+    name = "gsukf"
+
+    def __init__(self, params: GSUKFParams = GSUKFParams()):
+        super().__init__(params)
+
+    @property
+    def lookahead_ukf(self) -> UKFParams:
+        return self.params.ukf
+
+    def init_state(self, mean0, P0, rngs, model):
+        p = self.params
+        means, covs, weights = split_prior(mean0, P0, p.grid, p.spread, model)
+        covs = np.broadcast_to(covs, means.shape + (3,)).copy()
+        log_w = np.broadcast_to(np.log(weights), means.shape[:2]).copy()
+        state = {"means": means, "covs": covs, "log_weights": log_w}
+        mean, cov = self._summary(state, model)
+        return state, StepOutput(mean=mean, cov=cov, nis=np.full(means.shape[0], np.nan),
+                                 nis_dof=np.zeros(means.shape[0], dtype=int),
+                                 ok=summary_ok(mean, cov))
+
+    def _summary(self, state, model):
+        means, covs, log_w = state["means"], state["covs"], state["log_weights"]
+        best = np.argmax(log_w, axis=-1)
+        rows = np.arange(means.shape[0])
+        one_m, one_P = means[rows, best], covs[rows, best]
+        single = np.isfinite(log_w).sum(axis=-1) == 1
+        if single.all():
+            return one_m.copy(), one_P.copy()
+        with np.errstate(invalid="ignore", over="ignore"):
+            mm, mP = moment_match(means, covs, np.exp(log_w), model, one_m)
+        return (np.where(single[:, None], one_m, mm), np.where(single[:, None, None], one_P, mP))
+
+    def _merge(self, state, model):
+        """Greedy merging, heaviest component first, of the runs with several components."""
+        thr = self.params.merge
+        means, covs, log_w = state["means"], state["covs"], state["log_weights"]
+        for n in np.flatnonzero(np.isfinite(log_w).sum(axis=-1) > 1):
+            alive = np.isfinite(log_w[n])
+            for i in np.argsort(-log_w[n], kind="stable"):
+                if not alive[i]:
+                    continue
+                others = np.flatnonzero(alive)
+                d = _residuals(means[n, others], means[n, i], model)
+                d2 = (d * np.linalg.solve(covs[n, i], d.T).T).sum(axis=-1)
+                group = others[d2 < thr]
+                group = group[group != i]
+                if group.size == 0:
+                    continue
+                members = np.concatenate([[i], group])
+                w = np.exp(log_w[n, members])
+                m, P = moment_match(means[n, members], covs[n, members], w, model, means[n, i])
+                means[n, i], covs[n, i] = m, P
+                log_w[n, i] = np.log(w.sum())
+                log_w[n, group] = -np.inf
+                alive[group] = False
+        return state
+
+    def step(self, state, omega, z, heard, beacons, model):
+        p, ukf = self.params, self.params.ukf
+        heard = np.asarray(heard, dtype=bool)
+        log_w = state["log_weights"]
+        active = np.isfinite(log_w)
+        with np.errstate(invalid="ignore", over="ignore", divide="ignore"):
+            m_p, P_p, pts = predict(state["means"], state["covs"], np.asarray(omega)[:, None],
+                                    model, ukf, check=False)
+            means, covs, nu, S = update_with_innovation(
+                m_p, P_p, z[:, None, :], heard[:, None, :], np.asarray(beacons)[:, None], model,
+                ukf, points=pts, check=False)
+            nis_c, logdet_c, _ = innovation_statistics(nu, S, heard[:, None, :])
+
+            w_pred = np.where(active, np.exp(log_w), 0.0)
+            nu_m = np.where(active[..., None], w_pred[..., None] * nu, 0.0).sum(axis=1)
+            dnu = nu - nu_m[:, None, :]
+            S_c = S + dnu[..., :, None] * dnu[..., None, :]
+            S_m = np.where(active[..., None, None], w_pred[..., None, None] * S_c, 0.0).sum(axis=1)
+            nis, _, dof = innovation_statistics(nu_m, S_m, heard)
+
+            log_lik = -0.5 * (np.where(dof[:, None] > 0, nis_c, 0.0) + logdet_c)
+            comp_ok = (active & cholesky3(covs)[1] & np.all(np.isfinite(means), axis=-1)
+                       & np.isfinite(log_lik))
+            new_w = _normalize(np.where(comp_ok, log_w + log_lik, -np.inf))
+            if p.prune > 0:
+                new_w = _normalize(np.where(new_w >= np.log(p.prune), new_w, -np.inf))
+        any_ok = comp_ok.any(axis=-1)
+        # runs without any good component keep finite placeholders; simulate discards them
+        new_w = np.where(any_ok[:, None], new_w, log_w)
+        new = {"means": means, "covs": covs, "log_weights": new_w}
+        if p.merge > 0 and p.grid > 1:
+            new = self._merge(new, model)
+        mean, cov = self._summary(new, model)
+        ok = any_ok & summary_ok(mean, cov)
+        return new, StepOutput(mean=mean, cov=cov, nis=nis, nis_dof=dof, ok=ok)
