@@ -36,39 +36,35 @@ from math import comb
 import numpy as np
 
 from ..angles import circular_mean, wrap
+from ..registry import EstimatorSpec, register_estimator
+from ..schema import ParamError, param, rules
 from ..ukf import UKFParams, cholesky3, innovation_statistics, predict, update_with_innovation
 from .base import Estimator, StepOutput, summary_ok
 
 
 @dataclass(frozen=True)
-class GSUKFParams:
-    """Gaussian-sum UKF parameters: the component UKF's (also the planners' look-ahead) and
-    the split, pruning and merging of the bank (see the module docstring)."""
+class GSUKFParams(UKFParams):
+    """Gaussian-sum UKF parameters: those of the component UKF (also the planners'
+    look-ahead) and the split, pruning and merging of the bank (module docstring)."""
 
-    alpha: float = 1.0
-    beta: float = 2.0
-    kappa: float = 0.0
-    redraw: bool = True
-    grid: int = 3
-    spread: float = 0.5
-    prune: float = 1e-3
-    merge: float = 1.0
+    grid: int = param(3, rules.at_least(1), unit="components per axis",
+                      doc="the prior's position is split on a grid x grid lattice")
+    spread: float = param(0.5, rules.greater_than(0.0), rules.at_most(1.0),
+                          doc="component position std as a fraction of the prior's")
+    prune: float = param(1e-3, rules.non_negative(), doc="drop components with a smaller "
+                         "weight (in [0, 1))")
+    merge: float = param(1.0, rules.non_negative(), doc="merge components within this "
+                         "squared Mahalanobis distance (0: never)")
 
-    def __post_init__(self):
-        UKFParams(self.alpha, self.beta, self.kappa, self.redraw)  # validates those four
-        if isinstance(self.grid, bool) or int(self.grid) != self.grid or self.grid < 1:
-            raise ValueError(f"GSUKFParams.grid must be an integer >= 1, got {self.grid!r}")
-        object.__setattr__(self, "grid", int(self.grid))
-        if not (0.0 < self.spread <= 1.0):
-            raise ValueError(f"GSUKFParams.spread must be in (0, 1], got {self.spread!r}")
-        if not (0.0 <= self.prune < 1.0):
-            raise ValueError(f"GSUKFParams.prune must be in [0, 1), got {self.prune!r}")
-        if not (np.isfinite(self.merge) and self.merge >= 0.0):
-            raise ValueError(f"GSUKFParams.merge must be finite and >= 0, got {self.merge!r}")
+    def check(self) -> None:
+        super().check()
+        if not self.prune < 1.0:
+            raise ParamError("prune", f"must be < 1 (got {self.prune!r})")
 
     @property
     def ukf(self) -> UKFParams:
-        return UKFParams(self.alpha, self.beta, self.kappa, self.redraw)
+        """The component UKF's parameters."""
+        return UKFParams(alpha=self.alpha, beta=self.beta, kappa=self.kappa, redraw=self.redraw)
 
 
 def split_prior(mean0, P0, grid: int, spread: float, model):
@@ -232,3 +228,9 @@ class GaussianSumUKF(Estimator):
         mean, cov = self._summary(new, model)
         ok = any_ok & summary_ok(mean, cov)
         return new, StepOutput(mean=mean, cov=cov, nis=nis, nis_dof=dof, ok=ok)
+
+
+SPEC = register_estimator(EstimatorSpec(
+    name="gsukf", params=GSUKFParams, build=GaussianSumUKF,
+    report_keys=("grid", "spread"),
+    doc="Gaussian-sum UKF over a grid split of the position prior"))

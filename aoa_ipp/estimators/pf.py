@@ -42,34 +42,28 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..angles import resultant_mean, wrap
+from ..registry import EstimatorSpec, register_estimator
+from ..schema import ParamError, Params, param, rules
 from ..ukf import cholesky3, innovation_statistics
 from .base import Estimator, StepOutput, summary_ok
 
 
 @dataclass(frozen=True)
-class PFParams:
-    """Particle filter parameters (docs/MODEL.md §Estimator, particle filter).
+class PFParams(Params):
+    """Particle filter parameters (docs/MODEL.md §Estimator, particle filter)."""
 
-    particles: M per run; resample_threshold: resample when ESS < threshold * M (in
-    (0, 1]); bandwidth: h of the shrinkage kernel in [0, 1) (0 = no regularisation).
-    """
+    particles: int = param(1000, rules.at_least(2), unit="particles", doc="particles per run (M)")
+    resample_threshold: float = param(
+        0.5, rules.greater_than(0.0), rules.at_most(1.0),
+        doc="resample (and temper the update) when the ESS would fall below this times M")
+    bandwidth: float = param(0.2, rules.non_negative(), doc="h of the shrinkage kernel after "
+                             "a resampling, in [0, 1) (0: no regularisation)")
+    max_stages: int = param(20, rules.at_least(1), unit="parts",
+                            doc="most parts one update's likelihood is split into")
 
-    particles: int = 1000
-    resample_threshold: float = 0.5
-    bandwidth: float = 0.2
-    max_stages: int = 20
-
-    def __post_init__(self):
-        if isinstance(self.particles, bool) or int(self.particles) != self.particles or self.particles < 2:
-            raise ValueError(f"PFParams.particles must be an integer >= 2, got {self.particles!r}")
-        object.__setattr__(self, "particles", int(self.particles))
-        if not (0.0 < self.resample_threshold <= 1.0):
-            raise ValueError(f"PFParams.resample_threshold must be in (0, 1], got {self.resample_threshold!r}")
-        if isinstance(self.max_stages, bool) or int(self.max_stages) != self.max_stages or self.max_stages < 1:
-            raise ValueError(f"PFParams.max_stages must be an integer >= 1, got {self.max_stages!r}")
-        object.__setattr__(self, "max_stages", int(self.max_stages))
-        if not (0.0 <= self.bandwidth < 1.0):
-            raise ValueError(f"PFParams.bandwidth must be in [0, 1), got {self.bandwidth!r}")
+    def check(self) -> None:
+        if not self.bandwidth < 1.0:
+            raise ParamError("bandwidth", f"must be < 1 (got {self.bandwidth!r})")
 
 
 def _sqrt_cov(Q) -> np.ndarray:
@@ -263,3 +257,10 @@ class ParticleFilter(Estimator):
             log_w[i] = -np.log(M)
         new = {"particles": X, "log_weights": log_w, "rngs": rngs}
         return new, StepOutput(mean=mean, cov=cov, nis=nis, nis_dof=dof, ok=ok)
+
+
+SPEC = register_estimator(EstimatorSpec(
+    name="pf", params=PFParams, build=ParticleFilter,
+    report_keys=("particles",),
+    doc="bootstrap particle filter: systematic resampling, shrinkage regularisation, "
+        "progressive correction"))

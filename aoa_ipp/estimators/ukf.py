@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from ..registry import EstimatorSpec, register_estimator
 from ..ukf import UKFParams, innovation_statistics, predict, update_with_innovation
 from .base import Estimator, StepOutput, prior_output, summary_ok
 
@@ -48,3 +49,9 @@ def as_estimator(estimator) -> Estimator:
     if isinstance(estimator, UKFParams):
         return UKFEstimator(estimator)
     raise TypeError(f"expected an Estimator or UKFParams, got {estimator!r}")
+
+
+SPEC = register_estimator(EstimatorSpec(
+    name="ukf", params=UKFParams, build=UKFEstimator,
+    report_keys=("alpha", "kappa", "redraw"),
+    doc="additive-noise UKF, 7 scaled sigma points (Van der Merwe)"))
