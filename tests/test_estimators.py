@@ -488,3 +488,32 @@ def test_particle_filter_converges_where_the_ukf_diverges():
     tr = simulate(sc, make_planner("lsla", l=2, m=3), ParticleFilter(PFParams(particles=500)), 0, [11])
     q = nees(errors(tr.truth, tr.estimate), tr.covariance)[0]
     assert tr.failed_step[0] == -1 and q[-50:].mean() < 10 and np.nanmax(q) < 100
+
+
+def test_compiled_particle_filter_equals_its_numpy_path(monkeypatch):
+    # first update from the scenario-2 prior (tempered in many parts) and a later one
+    import aoa_ipp.estimators.pf as pf_mod
+    rng = np.random.default_rng(6)
+    N, M = 4, 300
+    beacons = rng.uniform(-5, 5, (N, 3, 2))
+    truth = np.array([0.0, 0.0, -np.pi + 0.01])
+    z = wrap(bearings(truth, beacons) + rng.normal(0, 0.02, (N, 3)))
+    heard = np.array([[True, True, True], [True, False, True], [False, False, False], [True, True, False]])
+    mean0 = truth + rng.normal(0, 0.5, (N, 3)) * [1, 1, 0.05]
+    results = []
+    for compiled in (True, False):
+        monkeypatch.setattr(pf_mod, "USE_KERNEL", compiled)
+        est = ParticleFilter(PFParams(particles=M))
+        rngs = [np.random.default_rng([6, i]) for i in range(N)]
+        state, _ = est.init_state(mean0, np.diag([2.25, 2.25, 0.0076]), rngs, MODEL)
+        outs = []
+        for _ in range(3):
+            state, o = est.step(state, np.full(N, 0.05), z, heard, beacons, MODEL)
+            outs.append(o)
+        results.append((outs, state))
+    (a, sa), (b, sb) = results
+    for oa, ob in zip(a, b):
+        assert np.allclose(oa.mean, ob.mean, rtol=0, atol=1e-10)
+        assert np.allclose(oa.cov, ob.cov, rtol=1e-8, atol=1e-14)
+        assert np.allclose(oa.nis, ob.nis, rtol=1e-9, equal_nan=True)
+    assert np.allclose(sa["particles"], sb["particles"], atol=1e-10)

@@ -30,10 +30,11 @@ resamples, one uniform and M x 3 normals for the kernel, all from its own stream
 depending on its own data, so a run is the same bit for bit in any batch. Every reduction
 is over a run's own particles.
 
-The update, the summary and the resampling run in one compiled kernel per batch
-(:func:`_update_kernel`) when the model is :class:`aoa_ipp.model.ModelParams`; any other
-model (the tests' linear-Gaussian one) takes the numpy path, which computes the same
-quantities.
+On the AOA model (:class:`aoa_ipp.model.ModelParams`) the likelihoods and predictive
+moments, the summary and the resampling run in compiled loops
+(:mod:`aoa_ipp.estimators.pf_kernel`); any other model (the tests' linear-Gaussian one)
+takes the numpy functions of this module, which compute the same quantities (the two
+paths agree to ~1e-10; tested).
 """
 from __future__ import annotations
 
@@ -42,9 +43,11 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..angles import resultant_mean, wrap
+from ..model import ModelParams
 from ..registry import EstimatorSpec, register_estimator
 from ..schema import ParamError, Params, param, rules
 from ..ukf import cholesky3, innovation_statistics
+from . import pf_kernel
 from .base import Estimator, StepOutput, summary_ok
 
 
@@ -64,6 +67,14 @@ class PFParams(Params):
     def check(self) -> None:
         if not self.bandwidth < 1.0:
             raise ParamError("bandwidth", f"must be < 1 (got {self.bandwidth!r})")
+
+
+#: Use the compiled kernels (set False to run the numpy reference path on the AOA model).
+USE_KERNEL = True
+
+
+def _compiled(model) -> bool:
+    return USE_KERNEL and pf_kernel.HAVE_NUMBA and isinstance(model, ModelParams)
 
 
 def _sqrt_cov(Q) -> np.ndarray:
@@ -153,7 +164,11 @@ def systematic_indices(weights, u):
     return np.minimum(idx, M - 1)
 
 
-def tempering_exponent(log_w, log_lik, remaining, target_ess, iterations: int = 14):
+#: Bisection steps of the tempering exponent: its relative precision is 2^-14.
+TEMPERING_ITERATIONS = 14
+
+
+def tempering_exponent(log_w, log_lik, remaining, target_ess, iterations: int = TEMPERING_ITERATIONS):
     """Largest exponent ``lam`` in (0, remaining] with ESS(w * L^lam) >= target_ess, by bisection.
 
     log_w (n, M) normalized log weights, log_lik (n, M), remaining (n,) -> lam (n,). ESS of
@@ -191,22 +206,66 @@ class ParticleFilter(Estimator):
                          nis_dof=np.zeros(len(rngs), dtype=int), ok=summary_ok(mean, cov))
         return {"particles": particles, "log_weights": log_w, "rngs": list(rngs)}, out
 
-    def _resample_move(self, X, w, rng, model):
-        """Systematic resampling of one run's particles X (M, 3) with weights w (M,), then
-        the shrinkage kernel around their weighted mean and covariance."""
-        p, M = self.params, X.shape[0]
-        mean, cov = weighted_summary(X[None], w[None], model)
-        Xr = X[systematic_indices(w, rng.random())]
-        L, chol_ok = cholesky3(cov[0])
-        if p.bandwidth == 0 or not chol_ok:
-            return Xr
-        d = Xr - mean[0]
-        if model.heading_is_angle:
-            d[:, 2] = wrap(d[:, 2])
-        out = mean[0] + np.sqrt(1.0 - p.bandwidth**2) * d + p.bandwidth * _apply(L, rng.standard_normal((M, 3)))
-        if model.heading_is_angle:
-            out[:, 2] = wrap(out[:, 2])
+    def _resample_move(self, X, w, rngs, model):
+        """Systematic resampling of the runs' particles X (n, M, 3) with weights w (n, M),
+        then the shrinkage kernel around their weighted mean and covariance. Each run draws
+        one uniform, then (with a bandwidth) M x 3 normals, from its generator in ``rngs``."""
+        p, M = self.params, X.shape[1]
+        u = np.array([rng.random() for rng in rngs])
+        eps = (np.stack([rng.standard_normal((M, 3)) for rng in rngs]) if p.bandwidth > 0
+               else np.zeros((len(rngs), M, 3)))
+        if _compiled(model):
+            out = np.empty_like(X)
+            pf_kernel.resample_move(X, w, u, eps, p.bandwidth, out)
+            return out
+        mean, cov = weighted_summary(X, w, model)
+        L, chol_ok = cholesky3(cov)
+        out = np.empty_like(X)
+        a = np.sqrt(1.0 - p.bandwidth**2)
+        for n in range(X.shape[0]):
+            Xr = X[n, systematic_indices(w[n], u[n])]
+            if p.bandwidth > 0 and chol_ok[n]:
+                d = Xr - mean[n]
+                if model.heading_is_angle:
+                    d[:, 2] = wrap(d[:, 2])
+                Xr = mean[n] + a * d + p.bandwidth * _apply(L[n], eps[n])
+                if model.heading_is_angle:
+                    Xr[:, 2] = wrap(Xr[:, 2])
+            out[n] = Xr
         return out
+
+    @staticmethod
+    def _evaluate(X, w, z, heard, beacons, model, predictive: bool):
+        """Log-likelihood (n, M) of the heard bearings per particle and, with ``predictive``,
+        the predictive innovation nu (n, B) and S (n, B, B) under the weights w (n, M)."""
+        if _compiled(model):
+            n, B = z.shape
+            log_lik, nu, S = np.empty(X.shape[:2]), np.empty((n, B)), np.empty((n, B, B))
+            w = np.empty((1, 1)) if w is None else w
+            pf_kernel.aoa_evaluate(X, w, z, heard, beacons, model.sigma2, model.sigma2_min,
+                                   predictive, log_lik, nu, S)
+            return log_lik, nu, S
+        bk = beacons[:, None, :, :]
+        h, R = model.measure(X, bk), model.noise_variance(X, bk)
+        log_lik = log_likelihood(h, R, z, heard, model.measurement_is_angle)
+        if not predictive:
+            return log_lik, None, None
+        nu, S = predictive_innovation(h, R, w, z, heard, model.measurement_is_angle)
+        return log_lik, nu, S
+
+    @staticmethod
+    def _summarize(log_w, X, model):
+        """Normalized log weights, weights, mean (N, 3), cov (N, 3, 3) and ESS (N,)."""
+        if _compiled(model):
+            N, M = log_w.shape
+            lw, w = np.empty((N, M)), np.empty((N, M))
+            mean, cov, ess = np.empty((N, 3)), np.empty((N, 3, 3)), np.empty(N)
+            with np.errstate(invalid="ignore", divide="ignore"):
+                pf_kernel.summarize(log_w, X, lw, w, mean, cov, ess)
+            return lw, w, mean, cov, ess
+        lw, w = normalize_log_weights(log_w)
+        mean, cov = weighted_summary(X, w, model)
+        return lw, w, mean, cov, 1.0 / (w * w).sum(axis=-1)
 
     def step(self, state, omega, z, heard, beacons, model):
         p = self.params
@@ -214,21 +273,24 @@ class ParticleFilter(Estimator):
         M = p.particles
         target = p.resample_threshold * M
         heard = np.asarray(heard, dtype=bool)
-        beacons = np.asarray(beacons, dtype=float)[:, None, :, :]
-        angular = model.measurement_is_angle
+        z = np.where(heard, np.asarray(z, dtype=float), 0.0)
+        beacons = np.ascontiguousarray(beacons, dtype=float)
         noise = np.stack([rng.standard_normal((M, 3)) for rng in rngs])
         X = model.transition(state["particles"], np.asarray(omega, dtype=float)[:, None])
-        X = X + _apply(_sqrt_cov(model.Q), noise)
+        L_Q = _sqrt_cov(model.Q)
+        if np.count_nonzero(L_Q - np.diag(np.diag(L_Q))) == 0:
+            X = X + noise * np.diag(L_Q)
+        else:
+            X = X + _apply(L_Q, noise)
         if model.heading_is_angle:
             X[..., 2] = wrap(X[..., 2])
 
-        h, R = model.measure(X, beacons), model.noise_variance(X, beacons)
-        nu, S = predictive_innovation(h, R, np.exp(state["log_weights"]), z, heard, angular)
+        log_lik, nu, S = self._evaluate(X, np.exp(state["log_weights"]), z, heard, beacons,
+                                        model, predictive=True)
         nis, _, dof = innovation_statistics(nu, S, heard)
 
         # Progressive correction: apply the likelihood L in parts L^lam, each the largest that
         # keeps ESS >= target, resampling and moving the particles between parts.
-        log_lik = log_likelihood(h, R, z, heard, angular)
         log_w = state["log_weights"].copy()
         remaining = np.ones(X.shape[0])
         for stage in range(p.max_stages):
@@ -239,25 +301,27 @@ class ParticleFilter(Estimator):
             todo = np.flatnonzero(remaining > 0)
             if todo.size == 0:
                 break
-            lam = tempering_exponent(log_w[todo], log_lik[todo], remaining[todo], target)
+            if _compiled(model):
+                lam = np.empty(todo.size)
+                pf_kernel.tempering_exponent(log_w[todo], log_lik[todo], remaining[todo],
+                                             target, TEMPERING_ITERATIONS, lam)
+            else:
+                lam = tempering_exponent(log_w[todo], log_lik[todo], remaining[todo], target)
             _, w_part = normalize_log_weights(log_w[todo] + lam[:, None] * log_lik[todo])
             remaining[todo] -= lam
-            for j, i in enumerate(todo):
-                X[i] = self._resample_move(X[i], w_part[j], rngs[i], model)
+            X[todo] = self._resample_move(X[todo], w_part, [rngs[i] for i in todo], model)
             log_w[todo] = -np.log(M)
-            h_t, R_t = model.measure(X[todo], beacons[todo]), model.noise_variance(X[todo], beacons[todo])
-            log_lik[todo] = log_likelihood(h_t, R_t, z[todo], heard[todo], angular)
+            log_lik[todo] = self._evaluate(X[todo], None, z[todo], heard[todo], beacons[todo],
+                                           model, predictive=False)[0]
 
-        w = np.exp(log_w)
-        mean, cov = weighted_summary(X, w, model)
+        log_w, w, mean, cov, ess = self._summarize(log_w, X, model)
         ok = summary_ok(mean, cov) & np.all(np.isfinite(w), axis=-1)
-        ess = 1.0 / (w * w).sum(axis=-1)
-        for i in np.flatnonzero(ok & (ess < target)):  # only after max_stages parts
-            X[i] = self._resample_move(X[i], w[i], rngs[i], model)
-            log_w[i] = -np.log(M)
+        again = np.flatnonzero(ok & (ess < target))  # only after max_stages parts
+        if again.size:
+            X[again] = self._resample_move(X[again], w[again], [rngs[i] for i in again], model)
+            log_w[again] = -np.log(M)
         new = {"particles": X, "log_weights": log_w, "rngs": rngs}
         return new, StepOutput(mean=mean, cov=cov, nis=nis, nis_dof=dof, ok=ok)
-
 
 SPEC = register_estimator(EstimatorSpec(
     name="pf", params=PFParams, build=ParticleFilter,
