@@ -436,8 +436,11 @@ def test_particle_filter_matches_the_kalman_filter_within_its_monte_carlo_error(
     nis = np.stack([o.nis for o in outs[1:]])
     kf_nis = np.array([r[2] for r in ref])
     has = heard.any(axis=1)
-    # the NIS uses the particles' predictive moments: within 10 % of the KF's (seen: 5 %)
-    assert np.all(np.isnan(nis[~has])) and np.allclose(nis[has].mean(axis=1), kf_nis[has], rtol=0.1)
+    # The NIS uses the particles' predictive moments: their Monte Carlo error (zhat off by
+    # ~sqrt(S / 60) with ~60 effective particles) moves it by up to ~0.05 absolute and
+    # ~10 % relative (seen: 0.02 and 5 %).
+    assert np.all(np.isnan(nis[~has]))
+    assert np.allclose(nis[has].mean(axis=1), kf_nis[has], rtol=0.1, atol=0.05)
 
 
 def test_particle_filter_is_deterministic_across_batch_splits():

@@ -14,6 +14,13 @@ and ``rngs``, the runs' own ``estimator`` streams. One step, per run:
 4. **Resampling**: when the effective sample size ``1 / sum_j w_j^2`` falls below
    ``resample_threshold * M``, systematic resampling (one uniform draw per resampling,
    points ``(u + j) / M``) and uniform weights.
+   **Progressive correction** (Oudjane & Musso 2000) against a likelihood far narrower
+   than the cloud (the first bearings from a 1.5 km prior; a beacon passing close): when
+   the update alone would leave ESS < ``temper_threshold * M``, the likelihood L is
+   applied in parts ``L^lam_1, L^lam_2, ...`` (sum 1, at most ``max_stages``), each
+   ``lam`` the largest (by bisection) that keeps ESS >= ``resample_threshold * M``, with a
+   resampling and the regularisation below after each part, so the particles spread over
+   the narrowing posterior instead of collapsing onto the few that happened to fall in it.
 5. **Regularisation** against sample impoverishment (only after a resampling): each
    resampled particle is moved by the moment-preserving shrinkage kernel of Liu & West
    (2001), ``x' = m + a (x - m) + h L eps``, ``a = sqrt(1 - h^2)``, ``L L^T`` the weighted
@@ -58,7 +65,10 @@ class PFParams(Params):
     particles: int = param(1000, rules.at_least(2), unit="particles", doc="particles per run (M)")
     resample_threshold: float = param(
         0.5, rules.greater_than(0.0), rules.at_most(1.0),
-        doc="resample (and temper the update) when the ESS would fall below this times M")
+        doc="resample when the ESS falls below this times M")
+    temper_threshold: float = param(
+        0.1, rules.greater_than(0.0), rules.at_most(1.0),
+        doc="split the update into parts when it alone would leave an ESS below this times M")
     bandwidth: float = param(0.2, rules.non_negative(), doc="h of the shrinkage kernel after "
                              "a resampling, in [0, 1) (0: no regularisation)")
     max_stages: int = param(20, rules.at_least(1), unit="parts",
@@ -272,6 +282,7 @@ class ParticleFilter(Estimator):
         rngs = state["rngs"]
         M = p.particles
         target = p.resample_threshold * M
+        temper = min(p.temper_threshold, p.resample_threshold) * M
         heard = np.asarray(heard, dtype=bool)
         z = np.where(heard, np.asarray(z, dtype=float), 0.0)
         beacons = np.ascontiguousarray(beacons, dtype=float)
@@ -289,16 +300,21 @@ class ParticleFilter(Estimator):
                                         model, predictive=True)
         nis, _, dof = innovation_statistics(nu, S, heard)
 
-        # Progressive correction: apply the likelihood L in parts L^lam, each the largest that
-        # keeps ESS >= target, resampling and moving the particles between parts.
+        # Progressive correction: where the whole likelihood L would leave ESS < temper, apply
+        # it in parts L^lam, each the largest that keeps ESS >= target, resampling and moving
+        # the particles between parts.
         log_w = state["log_weights"].copy()
         remaining = np.ones(X.shape[0])
         for stage in range(p.max_stages):
-            lw_all, w_all = normalize_log_weights(log_w + remaining[:, None] * log_lik)
+            left = np.flatnonzero(remaining > 0)
+            if left.size == 0:
+                break
+            lw_all, w_all = normalize_log_weights(log_w[left] + remaining[left, None] * log_lik[left])
             ess = 1.0 / (w_all * w_all).sum(axis=-1)
-            finish = (remaining > 0) & ((ess >= target) | (stage == p.max_stages - 1) | ~np.isfinite(ess))
-            log_w[finish], remaining[finish] = lw_all[finish], 0.0
-            todo = np.flatnonzero(remaining > 0)
+            finish = ((ess >= (temper if stage == 0 else target)) | (stage == p.max_stages - 1)
+                      | ~np.isfinite(ess))
+            log_w[left[finish]], remaining[left[finish]] = lw_all[finish], 0.0
+            todo = left[~finish]
             if todo.size == 0:
                 break
             if _compiled(model):
@@ -316,7 +332,7 @@ class ParticleFilter(Estimator):
 
         log_w, w, mean, cov, ess = self._summarize(log_w, X, model)
         ok = summary_ok(mean, cov) & np.all(np.isfinite(w), axis=-1)
-        again = np.flatnonzero(ok & (ess < target))  # only after max_stages parts
+        again = np.flatnonzero(ok & (ess < target))
         if again.size:
             X[again] = self._resample_move(X[again], w[again], [rngs[i] for i in again], model)
             log_w[again] = -np.log(M)
