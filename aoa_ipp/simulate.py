@@ -1,4 +1,4 @@
-"""The closed loop for a batch of Monte Carlo runs (SPEC "Scenarios", "Randomness").
+"""The closed loop for a batch of Monte Carlo runs (docs/MODEL.md §Scenarios, §Randomness).
 
 Per step k = 0..K: the planner decides from the belief at k; for k < K the true vehicle
 moves by Eq. 1 plus process noise, the filter predicts with the same turn rate, the
@@ -99,8 +99,8 @@ MAX_STEPS = 1_000_000
 class LossEvent(Params):
     """Beacon ``beacon`` (0-based) is no longer heard from ``time`` s on."""
 
-    beacon: int = param(0, doc="index of the beacon")
-    time: float = param(0.0, rules.finite(), unit="s", doc="time from which it is unheard")
+    beacon: int = param(doc="index of the beacon")
+    time: float = param(doc="time from which it is unheard", unit="s")
 
 
 def _beacons_from(value):
