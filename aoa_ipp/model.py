@@ -6,7 +6,6 @@ Units: km, s, rad. States are ``(..., 3)`` arrays ``[x, y, phi]``; beacon positi
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import ClassVar
 
 import numpy as np
 
@@ -28,10 +27,11 @@ class ModelParams(Params):
     plug in a linear-Gaussian model whose Kalman filter is the exact oracle.
     """
 
+    # (class attributes, not fields: no annotation)
     #: state component 2 is an angle in [-pi, pi) (wrapped residuals, circular means)
-    heading_is_angle: ClassVar[bool] = True
+    heading_is_angle = True
     #: measurements are angles in [-pi, pi)
-    measurement_is_angle: ClassVar[bool] = True
+    measurement_is_angle = True
 
     V: float = param(0.030, rules.positive(), unit="km/s", doc="vehicle speed")
     T: float = param(1.0, rules.positive(), unit="s", doc="sample period")

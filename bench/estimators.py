@@ -1,7 +1,8 @@
 """Consistency and cost of the estimators (issue 12 "Measured"), calling aoa_ipp.simulate directly.
 
-For each scenario (built from the real conf via pipeline.config) and each estimator, one
-batch of RUNS runs, LSLA(l=3, m=3), seed 0:
+For each scenario and each estimator (both built from the real conf through
+pipeline.precheck / pipeline.build, estimator=ukf|gsukf|pf), one batch of RUNS runs,
+LSLA(l=3, m=3), seed 0:
 
 - divergent runs: final-window mean NEES > 100 (analysis.metrics.divergent_runs);
 - mean NEES over the whole run and over the final window (of the per-step mean over
@@ -13,8 +14,8 @@ batch of RUNS runs, LSLA(l=3, m=3), seed 0:
 - position and heading RMSE over all runs and steps, and over the final window;
 - the average actual objective A over the final window with its 95 % bootstrap
   percentile interval, with every run and without the divergent ones;
-- wall time per run (the whole simulate call divided by the runs), and its ratio to the
-  UKF's.
+- wall time and process CPU time per run (the whole simulate call divided by the runs),
+  and their ratios to the UKF's (the machine is shared: CPU time is the steadier measure).
 
 Usage: python bench/estimators.py [--runs 100] [--scenarios s1 s2] [--particles 500 1000]
        [--out bench/results/estimators.json]
@@ -35,11 +36,9 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from analysis import metrics as A  # noqa: E402
-from aoa_ipp.estimators.gsukf import GaussianSumUKF, GSUKFParams  # noqa: E402
-from aoa_ipp.estimators.pf import ParticleFilter, PFParams  # noqa: E402
-from aoa_ipp.estimators.ukf import UKFEstimator  # noqa: E402
 from aoa_ipp.simulate import simulate  # noqa: E402
-from pipeline import config as C  # noqa: E402
+from pipeline.build import build_estimator, build_planner, build_scenario  # noqa: E402
+from pipeline.precheck import precheck  # noqa: E402
 
 
 def cell_metrics(tr, window_s: float) -> dict:
@@ -109,23 +108,24 @@ def main(argv=None) -> int:
               "started": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
               "planner": "lsla l=3 m=3", "runs": args.runs, "seed": args.seed, "cells": []}
     for name in args.scenarios:
-        (cfg,) = C.precheck([f"scenario={name}", "planner=lsla", "planner.l=3", "planner.m=3"])
-        scenario = C.build_scenario(cfg)
-        planner = C.build_planner(cfg, scenario)
-        window_s = float(cfg["scenario"]["window_s"])
-        ests = [("ukf", {}, UKFEstimator(C.build_ukf(cfg)))]
-        ests += [("gsukf", GSUKFParams().to_dict(), GaussianSumUKF(GSUKFParams()))]
-        ests += [("pf", PFParams(particles=m).to_dict(), ParticleFilter(PFParams(particles=m)))
-                 for m in args.particles]
+        base = [f"scenario={name}", "planner=lsla", "planner.l=3", "planner.m=3"]
+        choices = [["estimator=ukf"], ["estimator=gsukf"]]
+        choices += [["estimator=pf", f"estimator.particles={m}"] for m in args.particles]
         ukf_time = None
-        for est_name, params, est in ests:
+        for choice in choices:
+            (cfg,) = precheck(base + choice)
+            scenario, planner, est = build_scenario(cfg), build_planner(cfg), build_estimator(cfg)
+            window_s = float(cfg["scenario"]["window_s"])
+            est_name, params = cfg["estimator"]["name"], dict(cfg["estimator"])
             simulate(scenario, planner, est, args.seed, [0])  # compile and warm up
-            t0 = time.perf_counter()
+            t0, c0 = time.perf_counter(), time.process_time()
             tr = simulate(scenario, planner, est, args.seed, range(args.runs))
             wall = (time.perf_counter() - t0) / args.runs
-            ukf_time = wall if est_name == "ukf" else ukf_time
+            cpu = (time.process_time() - c0) / args.runs
+            ukf_time = (wall, cpu) if est_name == "ukf" else ukf_time
             cell = {"scenario": name, "estimator": est_name, "params": params,
-                    "wall_time_per_run_s": wall, "wall_time_vs_ukf": wall / ukf_time}
+                    "wall_time_per_run_s": wall, "wall_time_vs_ukf": wall / ukf_time[0],
+                    "cpu_time_per_run_s": cpu, "cpu_time_vs_ukf": cpu / ukf_time[1]}
             cell.update(cell_metrics(tr, window_s))
             result["cells"].append(cell)
             print(json.dumps({k: cell[k] for k in ("scenario", "estimator", "wall_time_per_run_s",

@@ -187,13 +187,13 @@ def _status(status: str, run: int, error: str | None = None) -> dict:
 
 # ------------------------------------------------------------------------------ worker
 
-def _simulate_batch(scenario, planner, ukf, seed: int, runs: list[int], faults: dict[int, str]):
+def _simulate_batch(scenario, planner, estimator, seed: int, runs: list[int], faults: dict[int, str]):
     from aoa_ipp.simulate import simulate
 
     for r in runs:
         if faults.get(r) == "raise":
             raise RuntimeError(f"injected fault in run {r} ({FAULT_ENV})")
-    return simulate(scenario, planner, ukf, seed=seed, runs=runs)
+    return simulate(scenario, planner, estimator, seed=seed, runs=runs)
 
 
 def run_batch(config: dict, cell_dir: str, runs: list[int]) -> list[tuple[int, dict]]:
@@ -220,20 +220,20 @@ def run_batch(config: dict, cell_dir: str, runs: list[int]) -> list[tuple[int, d
     seed = int(config["seed"])
     scenario = build_scenario(config)
     planner = build_planner(config)
-    ukf = build_estimator(config)
+    estimator = build_estimator(config)
 
     # (list of runs, Trajectory or None, error) per simulate() call
     parts: list[tuple[list[int], Any, str | None]] = []
     t_sim = time.perf_counter()
     try:
-        parts.append((runs, _simulate_batch(scenario, planner, ukf, seed, runs, faults), None))
+        parts.append((runs, _simulate_batch(scenario, planner, estimator, seed, runs, faults), None))
     except Exception as exc:  # noqa: BLE001 — isolate the culprit, the others must finish
         if len(runs) == 1:
             parts.append((runs, None, _one_line(exc)))
         else:
             for r in runs:
                 try:
-                    parts.append(([r], _simulate_batch(scenario, planner, ukf, seed, [r], faults),
+                    parts.append(([r], _simulate_batch(scenario, planner, estimator, seed, [r], faults),
                                   None))
                 except Exception as exc_r:  # noqa: BLE001
                     parts.append(([r], None, _one_line(exc_r)))
@@ -252,7 +252,7 @@ def run_batch(config: dict, cell_dir: str, runs: list[int]) -> list[tuple[int, d
                 # A filter fault is a result too: its log (finite up to failed_step) is
                 # written with status "failed" so it can be inspected.
                 write_run(cell / run_file_name(r), traj.run(j), config=config, seed=seed,
-                          run_index=r, model=scenario.model, ukf=ukf,
+                          run_index=r, model=scenario.model, ukf=estimator.lookahead_ukf,
                           status="ok" if err_j is None else "failed", error=err_j,
                           failed_step=failed_step)
             except Exception as exc:  # noqa: BLE001

@@ -311,7 +311,7 @@ def test_build_planner_and_ukf():
     p = B.build_planner(c)
     assert isinstance(p, LSLA) and (p.l, p.m, p.branch, p.objective, p.predict_beacons) == \
         (2, 5, "leaf", "trace", False)
-    assert B.build_estimator(c) == UKFParams(alpha=0.5, beta=2.0, kappa=0.0, redraw=False)
+    assert B.build_estimator(c).params == UKFParams(alpha=0.5, beta=2.0, kappa=0.0, redraw=False)
 
     (c,) = P.precheck(["scenario=s4", "planner=rig", "planner.n_samples=9", "planner.r_near=4"])
     sc = B.build_scenario(c)

@@ -144,7 +144,7 @@ def stress_sweep(shared_session, tmp_path_factory):
         else:
             cell.mkdir(parents=True)
             write_trajectory(cell, direct, config=cfg, seed=0, model=scenario.model,
-                             ukf=build_estimator(cfg))
+                             ukf=build_estimator(cfg).lookahead_ukf)
             out[name] = (cell, direct, None)
     return root, out
 
