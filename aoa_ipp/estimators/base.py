@@ -57,6 +57,18 @@ def prior_output(mean, cov) -> StepOutput:
                       nis_dof=np.zeros(n, dtype=int), ok=summary_ok(mean, cov))
 
 
+def normalize_log_weights(logw):
+    """Log weights (..., M) -> (normalized log weights, weights) over the last axis.
+
+    ``-inf`` entries stay ``-inf`` (weight 0); rows where all are ``-inf`` come back NaN.
+    """
+    with np.errstate(invalid="ignore", divide="ignore"):
+        mx = logw.max(axis=-1, keepdims=True)
+        w = np.exp(logw - mx)
+        total = w.sum(axis=-1, keepdims=True)
+        return logw - mx - np.log(total), w / total
+
+
 def keep_where(keep, old: State, new: State) -> State:
     """Per run, ``old`` where ``keep`` (N,) is True, else ``new`` (same keys and shapes).
 

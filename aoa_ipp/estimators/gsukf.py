@@ -39,7 +39,7 @@ from ..angles import circular_mean, wrap
 from ..registry import EstimatorSpec, register_estimator
 from ..schema import ParamError, param, rules
 from ..ukf import UKFParams, cholesky3, innovation_statistics, predict, update_with_innovation
-from .base import Estimator, StepOutput, summary_ok
+from .base import Estimator, StepOutput, normalize_log_weights, summary_ok
 
 
 @dataclass(frozen=True)
@@ -125,14 +125,6 @@ def moment_match(means, covs, weights, model, reference):
     return mean, 0.5 * (cov + np.swapaxes(cov, -1, -2))
 
 
-def _normalize(log_w):
-    """Normalize log weights over the last axis (``-inf`` stays ``-inf``)."""
-    with np.errstate(invalid="ignore", divide="ignore"):
-        mx = log_w.max(axis=-1, keepdims=True)
-        total = np.exp(log_w - mx).sum(axis=-1, keepdims=True)
-        return log_w - mx - np.log(total)
-
-
 class GaussianSumUKF(Estimator):
     """A bank of UKFs over a split prior, weighted by their innovation likelihoods."""
 
@@ -216,9 +208,9 @@ class GaussianSumUKF(Estimator):
             log_lik = -0.5 * (np.where(dof[:, None] > 0, nis_c, 0.0) + logdet_c)
             comp_ok = (active & cholesky3(covs)[1] & np.all(np.isfinite(means), axis=-1)
                        & np.isfinite(log_lik))
-            new_w = _normalize(np.where(comp_ok, log_w + log_lik, -np.inf))
+            new_w = normalize_log_weights(np.where(comp_ok, log_w + log_lik, -np.inf))[0]
             if p.prune > 0:
-                new_w = _normalize(np.where(new_w >= np.log(p.prune), new_w, -np.inf))
+                new_w = normalize_log_weights(np.where(new_w >= np.log(p.prune), new_w, -np.inf))[0]
         any_ok = comp_ok.any(axis=-1)
         # runs without any good component keep finite placeholders; simulate discards them
         new_w = np.where(any_ok[:, None], new_w, log_w)

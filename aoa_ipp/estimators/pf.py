@@ -55,7 +55,7 @@ from ..registry import EstimatorSpec, register_estimator
 from ..schema import ParamError, Params, param, rules
 from ..ukf import cholesky3, innovation_statistics
 from . import pf_kernel
-from .base import Estimator, StepOutput, summary_ok
+from .base import Estimator, StepOutput, normalize_log_weights, summary_ok
 
 
 @dataclass(frozen=True)
@@ -155,15 +155,6 @@ def log_likelihood(h, R, z, heard, angular: bool):
         r = wrap(r)
     terms = np.where(heard[:, None, :], r * r / R + np.log(R), 0.0)
     return -0.5 * terms.sum(axis=-1)
-
-
-def normalize_log_weights(logw):
-    """(N, M) log weights -> (normalized log weights, weights); NaN rows where all are -inf."""
-    with np.errstate(invalid="ignore", divide="ignore"):
-        mx = logw.max(axis=-1, keepdims=True)
-        w = np.exp(logw - mx)
-        total = w.sum(axis=-1, keepdims=True)
-        return logw - mx - np.log(total), w / total
 
 
 def systematic_indices(weights, u):
@@ -338,6 +329,7 @@ class ParticleFilter(Estimator):
             log_w[again] = -np.log(M)
         new = {"particles": X, "log_weights": log_w, "rngs": rngs}
         return new, StepOutput(mean=mean, cov=cov, nis=nis, nis_dof=dof, ok=ok)
+
 
 SPEC = register_estimator(EstimatorSpec(
     name="pf", params=PFParams, build=ParticleFilter,

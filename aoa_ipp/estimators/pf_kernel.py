@@ -104,7 +104,7 @@ def _summary_one(X, w, mean, cov):
 @_njit
 def summarize(log_w, X, log_w_out, w_out, mean, cov, ess):
     """Normalize ``log_w`` (N, M) into ``log_w_out``/``w_out``, and the Gaussian summary and
-    ESS of each run (as ``normalize_log_weights`` + ``weighted_summary``; NaN where every
+    ESS of each run (as ``base.normalize_log_weights`` + ``pf.weighted_summary``; NaN where every
     weight is zero)."""
     N, M = log_w.shape
     for n in range(N):
