@@ -330,6 +330,28 @@ def test_gaussian_sum_with_identical_components_equals_the_kalman_filter():
         assert (np.isnan(o.nis[0]) and np.isnan(nis)) or math.isclose(o.nis[0], nis, rel_tol=1e-9)
 
 
+def test_gaussian_sum_merges_coincident_and_prunes_unlikely_components():
+    # spread 1: nine copies of the prior, merged into one at the first step, which then is
+    # the Kalman filter; a split whose outer components the data rule out prunes them.
+    rng = np.random.default_rng(12)
+    zs, _ = lg_data(rng, np.zeros(3), P0_LG, 6, np.ones(3, bool))
+    est = GaussianSumUKF(GSUKFParams(grid=3, spread=1.0))
+    state, _ = est.init_state(np.zeros((1, 3)), P0_LG, [None], LG)
+    ref = kf(np.zeros(3), P0_LG, zs, np.ones((6, 3), bool))
+    for k in range(6):
+        state, o = est.step(state, np.full(1, LG_OMEGA), zs[None, k], np.ones((1, 3), bool),
+                            LG_BEACONS[None], LG)
+        assert np.isfinite(state["log_weights"]).sum() == 1
+        assert np.allclose(o.mean[0], ref[k][0], atol=1e-11) and np.allclose(o.cov[0], ref[k][1], atol=1e-11)
+    wide = GaussianSumUKF(GSUKFParams(grid=5, spread=0.2, prune=1e-3, merge=0.0))
+    state, _ = wide.init_state(np.zeros((1, 3)), 25.0 * P0_LG, [None], LG)
+    state, _ = wide.step(state, np.full(1, LG_OMEGA), zs[None, 0], np.ones((1, 3), bool),
+                         LG_BEACONS[None], LG)
+    alive = np.isfinite(state["log_weights"][0])
+    assert 0 < alive.sum() < 25
+    assert np.all(np.exp(state["log_weights"][0][alive]) >= 1e-3)
+
+
 def test_gsukf_with_one_component_is_the_ukf_bit_for_bit():
     sc = scenario_s2(60.0)
     runs = [8, 9, 10, 11, 12, 13]
@@ -341,7 +363,7 @@ def test_gsukf_with_one_component_is_the_ukf_bit_for_bit():
             assert np.array_equal(getattr(a, f), getattr(b, f), equal_nan=True), f
 
 
-def test_gsukf_merges_and_prunes_to_one_component_and_converges_where_the_ukf_diverges():
+def test_gsukf_converges_where_the_ukf_diverges():
     from analysis.metrics import errors, nees
     sc = scenario_s2(150.0)
     planner = make_planner("lsla", l=2, m=3)
