@@ -164,7 +164,18 @@ class GaussianSumUKF(Estimator):
         """Greedy merging, heaviest component first, of the runs with several components."""
         thr = self.params.merge
         means, covs, log_w = state["means"], state["covs"], state["log_weights"]
-        for n in np.flatnonzero(np.isfinite(log_w).sum(axis=-1) > 1):
+        several = np.flatnonzero(np.isfinite(log_w).sum(axis=-1) > 1)
+        if several.size == 0:
+            return state
+        # only runs with a pair of live components within the threshold (with a margin for
+        # the rounding of inv against solve) enter the loop, which decides exactly
+        alive = np.isfinite(log_w[several])
+        d = _residuals(means[several, None, :, :], means[several, :, None, :], model)
+        with np.errstate(invalid="ignore"):
+            P_inv = np.linalg.inv(np.where(alive[..., None, None], covs[several], np.eye(3)))
+            d2 = (d * (P_inv[:, :, None] * d[..., None, :]).sum(axis=-1)).sum(axis=-1)
+        pair = alive[:, :, None] & alive[:, None, :] & ~np.eye(alive.shape[1], dtype=bool)
+        for n in several[np.any(pair & (d2 < thr * (1 + 1e-9)), axis=(1, 2))]:
             alive = np.isfinite(log_w[n])
             for i in np.argsort(-log_w[n], kind="stable"):
                 if not alive[i]:
