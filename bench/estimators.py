@@ -17,7 +17,7 @@ LSLA(l=3, m=3), seed 0:
 - wall time and process CPU time per run (the whole simulate call divided by the runs),
   and their ratios to the UKF's (the machine is shared: CPU time is the steadier measure).
 
-Usage: python bench/estimators.py [--runs 100] [--scenarios s1 s2] [--particles 500 1000]
+Usage: python bench/estimators.py [--runs 100] [--scenarios s1 s2 s3a s3b s5 s4] [--particles 500 1000]
        [--out bench/results/estimators.json]
 """
 from __future__ import annotations
@@ -98,7 +98,7 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--runs", type=int, default=100)
     ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--scenarios", nargs="+", default=["s1", "s2"])
+    ap.add_argument("--scenarios", nargs="+", default=["s1", "s2", "s3a", "s3b", "s5", "s4"])
     ap.add_argument("--particles", nargs="+", type=int, default=[500, 1000])
     ap.add_argument("--out", default=str(ROOT / "bench" / "results" / "estimators.json"))
     args = ap.parse_args(argv)
