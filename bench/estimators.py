@@ -99,7 +99,7 @@ def main(argv=None) -> int:
     ap.add_argument("--runs", type=int, default=100)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--scenarios", nargs="+", default=["s1", "s2", "s3a", "s3b", "s5", "s4"])
-    ap.add_argument("--particles", nargs="+", type=int, default=[500, 1000])
+    ap.add_argument("--particles", nargs="*", type=int, default=[500, 1000])
     ap.add_argument("--out", default=str(ROOT / "bench" / "results" / "estimators.json"))
     args = ap.parse_args(argv)
 
