@@ -18,7 +18,20 @@ class ModelParams(Params):
     """Immutable parameters of the vehicle and the AOA sensor (docs/MODEL.md §Model).
 
     Defaults are the paper's scenario 1: V = 30 m/s, omega_max = 0.1 rad/s, T = 1 s.
+
+    It is also the state-space model the filters run on (:mod:`aoa_ipp.ukf`,
+    :mod:`aoa_ipp.estimators`): :meth:`transition` (Eq. 1), :meth:`measure` (Eq. 6),
+    :meth:`noise_variance` (Eq. 7), :attr:`Q`, and which quantities are angles
+    (:attr:`heading_is_angle`, :attr:`measurement_is_angle`: wrapped residuals, circular
+    means). Any object with these members can stand in for it in the filters — the tests
+    plug in a linear-Gaussian model whose Kalman filter is the exact oracle.
     """
+
+    # (class attributes, not fields: no annotation)
+    #: state component 2 is an angle in [-pi, pi) (wrapped residuals, circular means)
+    heading_is_angle = True
+    #: measurements are angles in [-pi, pi)
+    measurement_is_angle = True
 
     V: float = param(0.030, rules.positive(), unit="km/s", doc="vehicle speed")
     T: float = param(1.0, rules.positive(), unit="s", doc="sample period")
@@ -37,6 +50,18 @@ class ModelParams(Params):
     def Q(self) -> np.ndarray:
         """Process noise covariance ``diag(q * T^2 / 2)``, shape (3, 3)."""
         return np.diag(np.asarray(self.q) * self.T**2 / 2.0)
+
+    def transition(self, state, omega):
+        """Eq. 1 without noise: :func:`kinematics`."""
+        return kinematics(state, omega, self)
+
+    def measure(self, state, beacons):
+        """Eq. 6 without noise: :func:`bearings`, shape (..., B)."""
+        return bearings(state, beacons)
+
+    def noise_variance(self, state, beacons):
+        """Eq. 7: :func:`measurement_variance`, the diagonal of R, shape (..., B)."""
+        return measurement_variance(state, beacons, self)
 
 
 def kinematics(state, omega, params: ModelParams):

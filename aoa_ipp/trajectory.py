@@ -120,6 +120,13 @@ STEP_FIELDS: tuple[StepField, ...] = (
     _F("plan", (STEPS, PLAN_POINTS, 2), "float64", "km",
        "predicted positions of the chosen branch's waypoints: `x0, y0, x1, y1, ...` "
        "(P may be 0)", 12, "double"),
+    _F("nis", (STEPS,), "float64", "–",
+       "normalized innovation squared of the update at step k over the heard beacons "
+       "(docs/MODEL.md §Innovation monitoring); **NaN where none was heard** (all of k = 0) "
+       "and from a failed run's failed step on", 13, "double"),
+    _F("nis_dof", (STEPS,), "uint32", "–",
+       "degrees of freedom of `nis`: the number of beacons heard at step k (0 where `nis` "
+       "is NaN)", 14, "uint32"),
 )
 del _F
 
