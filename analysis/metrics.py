@@ -643,6 +643,63 @@ def _nees_mean_without_divergent(c: CellData) -> float:
     return _finite(np.nanmean(c.nees[keep].mean(axis=0)), "not finite without the divergent runs")
 
 
+def _nees_mean_final_window(c: CellData) -> float:
+    c.need_window()
+    return _finite(c.window_mean(c.nees_series), "NEES not finite in the final window")
+
+
+def _final_window_errors(c: CellData):
+    c.need_window()
+    e = c.errors[:, final_window(c.t, c.window_s)]
+    if not np.isfinite(e).all():
+        raise Missing("non-finite errors in the final window")
+    return e
+
+
+def _position_rmse(c: CellData) -> float:
+    e = _final_window_errors(c)
+    return float(np.sqrt(np.mean(e[..., 0] ** 2 + e[..., 1] ** 2)))
+
+
+def _heading_rmse(c: CellData) -> float:
+    return float(np.sqrt(np.mean(_final_window_errors(c)[..., 2] ** 2)))
+
+
+def _nis(c: CellData):
+    """(NIS, dof) of every (run, step) with a measurement; Missing for logs without them."""
+    if "nis" not in c.arrays or "nis_dof" not in c.arrays:
+        raise Missing("the logs have no nis field (written before it was logged)")
+    nis = np.asarray(c.arrays["nis"], dtype=float)
+    dof = np.asarray(c.arrays["nis_dof"], dtype=float)
+    measured = dof > 0
+    if not measured.any():
+        raise Missing("no step with a heard beacon")
+    if not np.isfinite(nis[measured]).all():
+        raise Missing("NIS not finite at a step with a heard beacon")
+    return nis[measured], dof[measured]
+
+
+def _nis_per_dof(c: CellData) -> float:
+    """sum NIS / sum dof over every measured step: 1 for a consistent filter."""
+    nis, dof = _nis(c)
+    return float(nis.sum() / dof.sum())
+
+
+def _nis_band(c: CellData) -> list[float]:
+    """95 % band of :func:`_nis_per_dof` for a consistent filter: the innovations of a
+    consistent filter are independent, so sum NIS ~ chi2(sum dof)."""
+    _, dof = _nis(c)
+    total = dof.sum()
+    return [float(stats.chi2.ppf(0.025, total) / total),
+            float(stats.chi2.ppf(0.975, total) / total)]
+
+
+def _nis_outside_99(c: CellData) -> float:
+    """Share of measured steps whose NIS exceeds its chi-square 99 % point (0.01 expected)."""
+    nis, dof = _nis(c)
+    return float(np.mean(nis > stats.chi2.ppf(0.99, dof)))
+
+
 # --------------------------------------------------------------------------- the table
 @dataclass(frozen=True)
 class Tolerance:
@@ -782,6 +839,21 @@ for _metric in (
            ".3g", "avg_objective of the runs that are not divergent", group="divergence"),
     Metric("nees_mean_without_divergent", _nees_mean_without_divergent, "", None, ".2f",
            "nees_mean of the runs that are not divergent", group="divergence"),
+    Metric("nees_mean_final_window", _nees_mean_final_window, "", None, ".2f",
+           "NEES averaged over runs and the final window"),
+    Metric("nis_per_dof", _nis_per_dof, "", None, ".3f",
+           "sum of the normalized innovations squared over sum of their degrees of freedom "
+           "(1 for a consistent filter; needs no truth)", brief="NIS/dof {}"),
+    Metric("nis_outside_99_fraction", _nis_outside_99, "", None, ".4f",
+           "share of measured steps whose NIS exceeds its chi-square 99 % point (0.01 "
+           "expected)"),
+    Metric("position_rmse_km", _position_rmse, "km", None, ".3g",
+           "RMS position error over runs and the final window"),
+    Metric("heading_rmse_rad", _heading_rmse, "rad", None, ".3g",
+           "RMS heading error (wrapped) over runs and the final window"),
+    Metric("nis_band", _nis_band, "", None, ".3f",
+           "95 % band of nis_per_dof for a consistent filter", kind="interval",
+           group="reference"),
     Metric("nees_band", _nees_band, "", None, ".2f",
            "95 % band of the run-mean NEES of a consistent filter", kind="interval",
            group="reference"),

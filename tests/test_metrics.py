@@ -267,3 +267,42 @@ def test_a_divergent_run_is_named_and_reported_without():
                         window_s=20.0, n_boot=0)
     assert clean.scalars["divergent_runs"] == []
     assert clean.scalars["avg_objective_without_divergent"] is None
+
+
+def _cell_with_nis(nis, dof, n=6, k1=101):
+    rng = np.random.default_rng(3)
+    t = np.arange(k1, dtype=float)
+    truth = rng.normal(size=(n, k1, 3))
+    estimate = truth + 0.1 * rng.normal(size=(n, k1, 3))
+    cov = np.broadcast_to(0.01 * np.eye(3), (n, k1, 3, 3)).copy()
+    return M.CellData(t, truth, estimate, cov, window_s=20.0,
+                      arrays={"nis": nis, "nis_dof": dof})
+
+
+def test_nis_metrics_of_a_consistent_filter_against_chi_square():
+    """NIS drawn from its chi-square law with 1-3 dof: the per-dof mean lies in its band, and
+    the share above the 99 % point is 0.01 within its binomial error."""
+    rng = np.random.default_rng(7)
+    dof = rng.integers(1, 4, size=(6, 101))
+    dof[:, 0] = 0                                      # k = 0: no measurement
+    nis = np.where(dof > 0, stats.chi2.rvs(np.maximum(dof, 1), random_state=rng), np.nan)
+    c = _cell_with_nis(nis, dof)
+    per_dof = M.METRICS["nis_per_dof"].compute(c)
+    lo, hi = M.METRICS["nis_band"].compute(c)
+    assert lo < per_dof < hi and lo < 1 < hi
+    assert per_dof == pytest.approx(np.nansum(nis) / dof.sum())
+    n = int((dof > 0).sum())
+    assert abs(M.METRICS["nis_outside_99_fraction"].compute(c) - 0.01) < 4 * np.sqrt(0.01 * 0.99 / n)
+    # an overconfident filter (innovations twice as large as it thinks) leaves the band
+    assert M.METRICS["nis_per_dof"].compute(_cell_with_nis(4 * nis, dof)) > hi
+
+
+def test_nis_metrics_missing_for_logs_without_the_field_and_rmse_closed_form():
+    c = M.CellData(np.arange(11.0), np.zeros((4, 11, 3)), np.full((4, 11, 3), 0.3),
+                   np.broadcast_to(np.eye(3), (4, 11, 3, 3)).copy(), window_s=5.0)
+    with pytest.raises(M.Missing, match="no nis field"):
+        M.METRICS["nis_per_dof"].compute(c)
+    # errors of -0.3 in x, y and heading: position RMSE sqrt(0.18), heading RMSE 0.3
+    assert M.METRICS["position_rmse_km"].compute(c) == pytest.approx(np.sqrt(0.18))
+    assert M.METRICS["heading_rmse_rad"].compute(c) == pytest.approx(0.3)
+    assert M.METRICS["nees_mean_final_window"].compute(c) == pytest.approx(0.27)
