@@ -76,7 +76,7 @@ def _json_clean(x):
 
 def analyze_cell(cell_dir, window_s: float | None = None, band: float = M.DEFAULT_BAND,
                  n_boot: int = M.DEFAULT_BOOTSTRAP, seed: int = M.DEFAULT_SEED,
-                 figures: bool = True) -> tuple[dict, object]:
+                 figures: bool = True, settling: str = M.DEFAULT_SETTLING) -> tuple[dict, object]:
     """Analyse one cell: write metrics.json, series.csv (and figures); return (metrics, cell).
 
     Raises :class:`analysis.load.CellError` when the cell has nothing to analyse.
@@ -89,7 +89,7 @@ def analyze_cell(cell_dir, window_s: float | None = None, band: float = M.DEFAUL
     cm = M.summarize(cell.t, a["truth"], a["estimate"], a["covariance"],
                      decision_time_s=a.get("decision_time_s"), pcrlb_series=pc,
                      window_s=w, band=band, n_boot=n_boot, seed=seed, pcrlb_reason=pc_reason,
-                     arrays=a)
+                     arrays=a, settling=settling)
     failed = [p for p in cell.problems if p.kind == "failed"]
     covered = {p.file for p in cell.problems}
     failed_list = [{"file": p.file, "error": p.problem} for p in failed]
@@ -100,6 +100,7 @@ def analyze_cell(cell_dir, window_s: float | None = None, band: float = M.DEFAUL
     out["steps"] = cell.n_steps
     out["window_s"] = w
     out["band"] = float(band)
+    out["settling"] = settling
     _put_metrics(out, "main", cm, cell)
     out["runs_used"] = cell.n_runs
     out["runs_failed"] = len(failed_list)
@@ -252,6 +253,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="final window in s (default: scenario.window_s, else 200 s for <=500 s runs, 500 s beyond)")
     p.add_argument("--band", type=float, default=M.DEFAULT_BAND,
                    help="settling band as a fraction of the log10 excursion (default 0.05)")
+    p.add_argument("--settling", choices=M.SETTLING_DEFINITIONS, default=M.DEFAULT_SETTLING,
+                   help="settling time: the step after the last exit from the band, or the "
+                        "first entry into it (default last-exit)")
     p.add_argument("--bootstrap", type=int, default=M.DEFAULT_BOOTSTRAP,
                    help="bootstrap resamples for the 95%% intervals (0 disables; default 1000)")
     p.add_argument("--seed", type=int, default=M.DEFAULT_SEED, help="bootstrap seed (default 0)")
@@ -287,7 +291,7 @@ def main(argv=None) -> int:
         rel = "." if cdir == root else str(cdir.relative_to(root))
         try:
             m, cell = analyze_cell(cdir, args.window_s, args.band, args.bootstrap, args.seed,
-                                   figures=not args.no_figures)
+                                   figures=not args.no_figures, settling=args.settling)
         except CellError as exc:
             results.append((rel, None, str(exc)))
             print(f"[{i}/{n}] {rel}: FAILED - {exc}", file=sys.stderr)

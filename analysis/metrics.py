@@ -41,6 +41,9 @@ from aoa_ipp.model import ModelParams
 
 #: Default settling band: 5 % of the log10 excursion (docs/MODEL.md §Metrics / Settling time).
 DEFAULT_BAND = 0.05
+#: Settling-time definitions of :func:`settling_time`; the default is the first (last exit).
+SETTLING_DEFINITIONS = ("last-exit", "first-entry")
+DEFAULT_SETTLING = SETTLING_DEFINITIONS[0]
 #: Default number of bootstrap resamples and its seed (results are repeatable).
 DEFAULT_BOOTSTRAP = 1000
 DEFAULT_SEED = 0
@@ -179,14 +182,24 @@ def window_mean(series, t, window_s: float):
     return np.asarray(series, dtype=float)[..., mask].mean(axis=-1)
 
 
-def settling_time(series, t, window_s: float, band: float = DEFAULT_BAND):
+def settling_time(series, t, window_s: float, band: float = DEFAULT_BAND,
+                  definition: str = DEFAULT_SETTLING):
     """Settling time of ``log10 series`` (docs/MODEL.md §Metrics / Settling time): (..., K+1) -> (...) seconds.
 
-    ``L = log10 series``, ``L_f`` = mean of ``L`` over the final window; the settling time
-    is ``t[j] - t[0]`` for the first ``j`` such that ``|L_k - L_f| <= band |L_0 - L_f|`` for
-    every ``k >= j``. NaN where the series is not positive and finite everywhere, or where
-    the last step is outside the band (it never settles).
+    ``L = log10 series``, ``L_f`` = mean of ``L`` over the final window, the band is
+    ``|L_k - L_f| <= band |L_0 - L_f|``. ``definition`` (one of :data:`SETTLING_DEFINITIONS`):
+
+    - ``"last-exit"``: ``t[j] - t[0]`` for the first ``j`` such that every ``k >= j`` is in
+      the band (the step after the last exit); NaN where the last step is outside the band;
+    - ``"first-entry"``: ``t[j] - t[0]`` for the first ``j`` in the band; NaN where no step is.
+
+    A series that oscillates across the band's edge on its plateau settles at its first
+    entry by the second definition and only after its last crossing by the first. NaN too
+    where the series is not positive and finite everywhere.
     """
+    if definition not in SETTLING_DEFINITIONS:
+        raise ValueError(f"settling definition must be one of {SETTLING_DEFINITIONS} "
+                         f"(got {definition!r})")
     t = np.asarray(t, dtype=float)
     x = np.asarray(series, dtype=float)
     mask = final_window(t, window_s)
@@ -198,12 +211,14 @@ def settling_time(series, t, window_s: float, band: float = DEFAULT_BAND):
         Lf = L[..., mask].mean(axis=-1)
         tol = band * np.abs(L[..., 0] - Lf)
         inside = np.abs(L - Lf[..., None]) <= tol[..., None]
-    # index of the last step outside the band, -1 if none; settled from the next step on
     K1 = x.shape[-1]
-    rev_outside = ~inside[..., ::-1]
-    any_out = rev_outside.any(axis=-1)
-    last_out = np.where(any_out, K1 - 1 - np.argmax(rev_outside, axis=-1), -1)
-    j = last_out + 1
+    if definition == "first-entry":
+        j = np.where(inside.any(axis=-1), np.argmax(inside, axis=-1), K1)
+    else:
+        # index of the last step outside the band, -1 if none; settled from the next step on
+        rev_outside = ~inside[..., ::-1]
+        any_out = rev_outside.any(axis=-1)
+        j = np.where(any_out, K1 - 1 - np.argmax(rev_outside, axis=-1), -1) + 1
     settled = ok & (j < K1)
     return np.where(settled, t[np.minimum(j, K1 - 1)] - t[0], np.nan)
 
@@ -270,7 +285,8 @@ def bootstrap_objective(e, n_boot: int = DEFAULT_BOOTSTRAP, seed: int = DEFAULT_
 
 def jackknife_settling_interval(e, t, window_s: float, band: float = DEFAULT_BAND,
                                 n_subsets: int = 500, seed: int = DEFAULT_SEED,
-                                level: float = 0.95, delete: int | None = None):
+                                level: float = 0.95, delete: int | None = None,
+                                definition: str = DEFAULT_SETTLING):
     """Delete-d jackknife interval of the settling time of ``A_k`` -> (lo, hi, d, unsettled).
 
     Why not the bootstrap: the settling time is a threshold crossing of a *noisy* curve,
@@ -288,7 +304,7 @@ def jackknife_settling_interval(e, t, window_s: float, band: float = DEFAULT_BAN
     t = np.asarray(t, dtype=float)
     n = e.shape[0]
     d = int(delete) if delete else max(1, int(round(np.sqrt(n))))
-    est = float(settling_time(actual_objective(e), t, window_s, band))
+    est = float(settling_time(actual_objective(e), t, window_s, band, definition))
     if n - d < 5:
         return float("nan"), float("nan"), d, float("nan")
     rng = np.random.default_rng(seed)
@@ -296,7 +312,7 @@ def jackknife_settling_interval(e, t, window_s: float, band: float = DEFAULT_BAN
     for s in range(n_subsets):
         keep[s, rng.choice(n, size=d, replace=False)] = 0.0
     reps = settling_time(_objective_from_counts(e, np.array_split(keep, max(1, n_subsets // 250))),
-                         t, window_s, band)
+                         t, window_s, band, definition)
     unsettled = float(np.mean(~np.isfinite(reps)))
     if not np.isfinite(est) or unsettled > 0.5:
         return float("nan"), float("nan"), d, unsettled
@@ -353,7 +369,7 @@ class BootstrapResult:
 
 def bootstrap(e, t, window_s: float, band: float = DEFAULT_BAND,
               n_boot: int = DEFAULT_BOOTSTRAP, seed: int = DEFAULT_SEED,
-              level: float = 0.95) -> BootstrapResult:
+              level: float = 0.95, definition: str = DEFAULT_SETTLING) -> BootstrapResult:
     """95 % bootstrap intervals over runs for the average objective and the settling time
     of ``A_k``; each resample recomputes ``A_k`` from resampled runs.
 
@@ -364,7 +380,8 @@ def bootstrap(e, t, window_s: float, band: float = DEFAULT_BAND,
     reps = bootstrap_objective(e, n_boot=n_boot, seed=seed)
     avg = window_mean(reps, t, window_s)
     est = window_mean(actual_objective(e), t, window_s)
-    lo, hi, d, unsettled = jackknife_settling_interval(e, t, window_s, band, seed=seed, level=level)
+    lo, hi, d, unsettled = jackknife_settling_interval(e, t, window_s, band, seed=seed, level=level,
+                                                   definition=definition)
     return BootstrapResult(log_basic_interval(avg, est, level), (lo, hi), unsettled,
                            int(n_boot), int(seed), d)
 
@@ -419,7 +436,8 @@ class CellData:
     def __init__(self, t, truth, estimate, covariance, decision_time_s=None, pcrlb=None,
                  pcrlb_reason: str | None = None, window_s: float = 200.0,
                  band: float = DEFAULT_BAND, n_boot: int = DEFAULT_BOOTSTRAP,
-                 seed: int = DEFAULT_SEED, arrays: dict | None = None):
+                 seed: int = DEFAULT_SEED, arrays: dict | None = None,
+                 settling: str = DEFAULT_SETTLING):
         self.t = np.asarray(t, dtype=float)
         self.truth = np.asarray(truth, dtype=float)
         self.estimate = np.asarray(estimate, dtype=float)
@@ -428,6 +446,7 @@ class CellData:
         self.pcrlb = None if pcrlb is None else np.asarray(pcrlb, dtype=float)
         self.pcrlb_reason = pcrlb_reason
         self.window_s, self.band = float(window_s), float(band)
+        self.settling = settling  # one of SETTLING_DEFINITIONS
         self.n_boot, self.seed = n_boot, seed
         self.arrays = dict(arrays or {})
         self.n, self.K1 = self.truth.shape[:2]
@@ -451,7 +470,12 @@ class CellData:
         return window_mean(series, self.t, self.window_s)
 
     def settling_time(self, series) -> float:
-        return settling_time(series, self.t, self.window_s, self.band)
+        return settling_time(series, self.t, self.window_s, self.band, self.settling)
+
+    def unsettled_reason(self, name: str) -> str:
+        """Why the settling time of the series ``name`` is missing although it is defined."""
+        return (f"{name} does not stay in the band up to the end" if self.settling == "last-exit"
+                else f"{name} never enters the band")
 
     # errors and the actual objective
     @cached_property
@@ -495,7 +519,7 @@ class CellData:
         if self.actual_problem or self.window_problem or not (self.n_boot and self.n_boot > 0):
             return None
         return bootstrap(self.errors, self.t, self.window_s, self.band,
-                         n_boot=self.n_boot, seed=self.seed)
+                         n_boot=self.n_boot, seed=self.seed, definition=self.settling)
 
     def need_bootstrap(self) -> BootstrapResult:
         self.need_A()
@@ -576,7 +600,7 @@ def _avg_objective_theoretical(c: CellData) -> float:
 def _settling_time(c: CellData) -> float:
     A = c.need_A()
     return _finite(c.settling_A, "log10 A_k is undefined (A_k <= 0)" if not (A > 0).all()
-                   else "A_k does not stay in the band up to the end")
+                   else c.unsettled_reason("A_k"))
 
 
 def _settling_time_ci(c: CellData) -> list[float]:
@@ -590,7 +614,7 @@ def _settling_time_ci(c: CellData) -> list[float]:
 def _settling_time_theoretical(c: CellData) -> float:
     c.need_window()
     return _finite(c.settling_time(c.Jbar), "log10 Jbar_k is undefined" if not (c.Jbar > 0).all()
-                   else "Jbar_k does not stay in the band up to the end")
+                   else c.unsettled_reason("Jbar_k"))
 
 
 def _avg_pcrlb(c: CellData) -> float:
@@ -804,7 +828,8 @@ class CellMetrics:
 def summarize(t, truth, estimate, covariance, decision_time_s=None, pcrlb_series=None,
               window_s: float = 200.0, band: float = DEFAULT_BAND,
               n_boot: int = DEFAULT_BOOTSTRAP, seed: int = DEFAULT_SEED,
-              pcrlb_reason: str | None = None, arrays: dict | None = None) -> CellMetrics:
+              pcrlb_reason: str | None = None, arrays: dict | None = None,
+              settling: str = DEFAULT_SETTLING) -> CellMetrics:
     """Every metric of :data:`METRICS` for one cell of stacked complete runs.
 
     Shapes: t (K+1,), truth/estimate (N, K+1, 3), covariance (N, K+1, 3, 3),
@@ -815,7 +840,7 @@ def summarize(t, truth, estimate, covariance, decision_time_s=None, pcrlb_series
     ``series`` the per-step t, A, Jbar, pcrlb and nees.
     """
     c = CellData(t, truth, estimate, covariance, decision_time_s, pcrlb_series, pcrlb_reason,
-                 window_s, band, n_boot, seed, arrays)
+                 window_s, band, n_boot, seed, arrays, settling)
     scalars: dict = {}
     missing: dict[str, str] = {}
     for key, metric in METRICS.items():

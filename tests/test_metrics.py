@@ -73,6 +73,76 @@ def test_settling_time_reexit_and_never_settles():
     assert np.isnan(M.settling_time(A3, t, 200.0, 0.05))
 
 
+def _oscillating_plateau(t):
+    """The decay curve of :func:`_decay_curve` whose plateau (t >= 301) oscillates across the
+    band's edge: +0.6, then -0.6 decades for 10 steps each, then 20 steps on L_f, period 40.
+    The final window (301..500) holds 5 whole periods, so its mean is L_f = -11; the band
+    (5 %) is 0.05 * 9 = 0.45 decades, so every excursion leaves it."""
+    L = _decay_curve(t)
+    phase = (t - 301) % 40
+    plateau = t >= 301
+    L[plateau & (phase < 10)] += 0.6
+    L[plateau & (phase >= 10) & (phase < 20)] -= 0.6
+    return L
+
+
+def test_settling_definitions_on_an_oscillating_plateau():
+    t = np.arange(501.0)
+    A = 10.0 ** _oscillating_plateau(t)
+    # first entry: 9 exp(-t/50) <= 0.45 <=> t >= 50 ln 20 = 149.79 -> 150
+    assert M.settling_time(A, t, 200.0, 0.05, "first-entry") == np.ceil(50 * np.log(20.0))
+    # last exit: the last excursion is 461..480, in the band from 481 on
+    assert M.settling_time(A, t, 200.0, 0.05, "last-exit") == 481.0
+    assert M.settling_time(A, t, 200.0, 0.05) == 481.0  # the default is last exit
+    # a band wider than the excursions (0.6 < 0.07 * 9 = 0.63): both definitions agree
+    wide = np.ceil(50 * np.log(9 / 0.63))
+    assert M.settling_time(A, t, 200.0, 0.07, "last-exit") == wide
+    assert M.settling_time(A, t, 200.0, 0.07, "first-entry") == wide
+    # outside at the very end: never settles by last exit, still entered at 150 s
+    A2 = A.copy()
+    A2[-1] = 10.0 ** (-11 + 0.5)
+    assert np.isnan(M.settling_time(A2, t, 200.0, 0.05, "last-exit"))
+    assert M.settling_time(A2, t, 200.0, 0.05, "first-entry") == 150.0
+    # never in the band: 9 decades above L_f up to 300, then +-1 decade around it
+    L3 = np.full(t.shape, -2.0)
+    L3[t >= 301] = -11.0 + np.where((t[t >= 301] - 301) % 2 == 0, 1.0, -1.0)
+    assert np.isnan(M.settling_time(10.0**L3, t, 200.0, 0.05, "first-entry"))
+    with pytest.raises(ValueError, match="first-entry"):
+        M.settling_time(A, t, 200.0, 0.05, "first-exit")
+
+
+def test_settling_definitions_vectorized_and_ordered():
+    """Row by row equals the batched call, and first entry never comes after last exit."""
+    t = np.arange(501.0)
+    rows = np.stack([10.0**_decay_curve(t, tau=20.0), 10.0 ** _oscillating_plateau(t)])
+    for definition in M.SETTLING_DEFINITIONS:
+        vec = M.settling_time(rows, t, 200.0, 0.05, definition)
+        np.testing.assert_array_equal(
+            vec, [M.settling_time(r, t, 200.0, 0.05, definition) for r in rows])
+    first = M.settling_time(rows, t, 200.0, 0.05, "first-entry")
+    last = M.settling_time(rows, t, 200.0, 0.05, "last-exit")
+    assert np.all(first <= last) and first[0] == last[0] and first[1] < last[1]
+
+
+def test_jackknife_interval_with_first_entry():
+    """The jackknife works for the first-entry definition: a finite interval around the
+    estimate, which lies at or before the last-exit estimate."""
+    rng = np.random.default_rng(2)
+    t, e = _decaying_errors(rng)
+    A = M.actual_objective(e)
+    est = M.settling_time(A, t, 100.0, 0.05, "first-entry")
+    lo, hi, d, unsettled = M.jackknife_settling_interval(e, t, 100.0, 0.05, n_subsets=100,
+                                                         seed=3, definition="first-entry")
+    assert np.isfinite([lo, hi]).all() and lo <= est <= hi and lo < hi and unsettled == 0.0
+    assert est <= M.settling_time(A, t, 100.0, 0.05, "last-exit")
+    br = M.bootstrap(e, t, 100.0, 0.05, n_boot=50, seed=3, definition="first-entry")
+    assert br.settling_time_ci == M.jackknife_settling_interval(
+        e, t, 100.0, 0.05, seed=3, definition="first-entry")[:2]
+    cm = M.summarize(t, np.zeros_like(e), -e, np.broadcast_to(np.eye(3), e.shape + (3,)),
+                     window_s=100.0, n_boot=50, settling="first-entry")
+    assert cm.scalars["settling_time_s"] == est
+
+
 def test_settling_time_vectorized_matches_rows():
     t = np.arange(501.0)
     rows = np.stack([10.0**_decay_curve(t, tau=tau) for tau in (20.0, 50.0, 80.0)])
