@@ -41,19 +41,30 @@ class StationaryBeacons(Params):
         return pos, np.zeros_like(pos)
 
 
+#: What a random-waypoint beacon does on reaching its target: draw a new target (the
+#: default), stop there, or keep its first heading and bounce off the square's edges
+#: (docs/MODEL.md §Beacon motion).
+ON_ARRIVAL = ("new_target", "stop", "bounce")
+
+
 @dataclass(frozen=True)
 class RandomWaypointBeacons(Params):
     """Random-waypoint mobility in the square ``[-area/2, area/2]^2``.
 
     Each beacon starts at a uniform random point and moves in a straight line at ``speed``
-    (km/s) toward a uniform random target; on arrival it continues, within the same step,
-    toward a new target. Everything is drawn from the run's own ``rng``.
+    (km/s) toward a uniform random target. On arrival (``on_arrival``): ``new_target``
+    continues, within the same step, toward a new uniform target; ``stop`` stays at the
+    target (velocity 0 from then on); ``bounce`` never turns toward a target again but keeps
+    the heading toward its first one and reflects specularly off the square's edges.
+    Everything is drawn from the run's own ``rng``.
     """
 
     count: int = param(3, rules.at_least(1), doc="number of beacons")
     area: float = param(20.0, rules.positive(), unit="km",
                         doc="side of the square centred on the origin")
     speed: float = param(0.050, rules.positive(), unit="km/s", doc="beacon speed")
+    on_arrival: str = param("new_target", rules.one_of(*ON_ARRIVAL),
+                            doc="on reaching the target: new_target, stop, or bounce off the edges")
 
     def check_model(self, model):
         if self.area < self.speed * model.T:
@@ -71,9 +82,14 @@ class RandomWaypointBeacons(Params):
         current = self._uniform(rng, (B, 2))
         target = self._uniform(rng, (B, 2))
         pos[0] = current
+        if self.on_arrival == "bounce":
+            return self._bounce(pos, vel, target, n_steps, T)
         hop = self.speed * T
+        stopped = np.zeros(B, dtype=bool)
         for k in range(n_steps):
             for b in range(B):
+                if stopped[b]:
+                    continue
                 p, g, left = current[b].copy(), target[b], hop
                 d = np.hypot(*(g - p))
                 # direction of travel during this step (toward the current target)
@@ -82,7 +98,10 @@ class RandomWaypointBeacons(Params):
                     d = np.hypot(*(g - p))
                     if d <= left:
                         p, left = g.copy(), left - d
-                        g = self._uniform(rng, 2)
+                        if self.on_arrival == "stop":
+                            stopped[b], left = True, 0.0
+                        else:
+                            g = self._uniform(rng, 2)
                     else:
                         p, left = p + (g - p) * (left / d), 0.0
                 current[b], target[b] = p, g
@@ -90,6 +109,21 @@ class RandomWaypointBeacons(Params):
         last = target - current
         norm = np.hypot(last[:, 0], last[:, 1])[:, None]
         vel[n_steps] = np.where(norm > 0, self.speed * last / np.where(norm > 0, norm, 1.0), 0.0)
+        return pos, vel
+
+    def _bounce(self, pos, vel, target, n_steps: int, T: float):
+        """Straight lines at ``speed`` reflected at the edges: each coordinate of the free
+        path ``p_0 + v t`` folded into ``[-a/2, a/2]`` (a triangle wave of period 2a); the
+        velocity's component flips with each reflection (an odd number of folds)."""
+        a, h = self.area, self.area / 2
+        d = target - pos[0]
+        norm = np.hypot(d[:, 0], d[:, 1])[:, None]
+        v = np.where(norm > 0, self.speed * d / np.where(norm > 0, norm, 1.0), 0.0)
+        free = pos[0][None] + v[None] * (np.arange(n_steps + 1) * T)[:, None, None]
+        y = np.mod(free + h, 2 * a)
+        odd = y > a
+        pos[:] = np.where(odd, 2 * a - y, y) - h
+        vel[:] = np.where(odd, -v[None], v[None])
         return pos, vel
 
 

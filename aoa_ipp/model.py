@@ -13,6 +13,15 @@ from .angles import wrap
 from .schema import Params, param, rules
 
 
+#: The discretisations of the process noise the paper leaves open: name -> the factor on q
+#: as a function of T (docs/MODEL.md §Process noise).
+Q_DISCRETIZATIONS = {
+    "qT2_half": lambda T: T**2 / 2.0,
+    "qT": lambda T: T,
+    "qT2": lambda T: T**2,
+}
+
+
 @dataclass(frozen=True)
 class ModelParams(Params):
     """Immutable parameters of the vehicle and the AOA sensor (docs/MODEL.md §Model).
@@ -25,18 +34,23 @@ class ModelParams(Params):
     omega_max: float = param(0.1, rules.positive(), unit="rad/s", doc="largest turn rate")
     q: tuple[float, float, float] = param(
         (1e-4, 1e-4, 1e-4), rules.each(rules.non_negative()), unit="km^2/s^2, rad^2/s^2",
-        doc="process noise intensities; Q = diag(q T^2 / 2)")
+        doc="process noise intensities; Q from them by q_discretization")
     sigma2: float = param(6.8e-6, rules.non_negative(), unit="rad^2/km^2",
                           doc="bearing variance per squared km of distance (Eq. 7)")
     sigma2_min: float = param(3.04e-4, rules.positive(), unit="rad^2",
                               doc="bearing variance floor (Eq. 7)")
     d_min: float = param(0.1, rules.non_negative(), unit="km",
                          doc="closest allowed approach to a beacon (Eq. 16)")
+    q_discretization: str = param("qT2_half", rules.one_of(*Q_DISCRETIZATIONS),
+                                  doc="Q = diag(q T^2 / 2) (qT2_half), diag(q T) (qT) or diag(q T^2) (qT2)")
 
     @property
     def Q(self) -> np.ndarray:
-        """Process noise covariance ``diag(q * T^2 / 2)``, shape (3, 3)."""
-        return np.diag(np.asarray(self.q) * self.T**2 / 2.0)
+        """Process noise covariance, shape (3, 3), by ``q_discretization``:
+        ``diag(q T^2 / 2)`` (``qT2_half``, the default), ``diag(q T)`` (``qT``, white noise
+        integrated over a step) or ``diag(q T^2)`` (``qT2``)."""
+        factor = Q_DISCRETIZATIONS[self.q_discretization](self.T)
+        return np.diag(np.asarray(self.q) * factor)
 
 
 def kinematics(state, omega, params: ModelParams):

@@ -3,7 +3,9 @@
 Per step k = 0..K: the planner decides from the belief at k; for k < K the true vehicle
 moves by Eq. 1 plus process noise, the filter predicts with the same turn rate, the
 beacons heard at k+1 are measured (Eq. 4-7, noise at the true distance) and the filter
-updates. k = 0 is the prior: no measurement is taken.
+updates. k = 0 is the prior: no measurement is taken, unless ``scenario.first_bearing``
+(then the beacons heard at k = 0 are measured and the prior updated before the first
+decision).
 
 Randomness: run ``i`` of seed ``s`` owns ``SeedSequence(s, spawn_key=(i,))`` — the i-th
 child of ``SeedSequence(s).spawn(runs)`` — split into five streams (initial error, beacon
@@ -36,7 +38,8 @@ class Scenario:
     """One experiment's world: model, duration, start, prior, beacons, beacon losses.
 
     x0 (3,) true start; P0 (3, 3) prior covariance (the filter starts at x0 + e,
-    e ~ N(0, P0)); loss: ``(beacon, time)`` pairs.
+    e ~ N(0, P0)); loss: ``(beacon, time)`` pairs; ``first_bearing``: the beacons heard
+    at k = 0 are measured and the prior is updated with them before the first decision.
     """
 
     model: ModelParams
@@ -46,6 +49,7 @@ class Scenario:
     beacons: StationaryBeacons | RandomWaypointBeacons
     loss: tuple[tuple[int, float], ...] = ()
     name: str = ""
+    first_bearing: bool = False
 
     def __post_init__(self):
         x0 = np.asarray(self.x0, dtype=float).reshape(3)
@@ -141,6 +145,8 @@ class ScenarioParams(ModelParams):
     loss: tuple[LossEvent, ...] = param((), doc="beacon losses [{beacon, time}, ...]")
     window_s: float = param(200.0, rules.positive(), unit="s",
                             doc="final window of the average objective and settling time")
+    first_bearing: bool = param(False, doc="measure the beacons at k = 0 and update the "
+                                "prior before the first decision (default: k = 0 is the prior)")
 
     def __post_init__(self):
         object.__setattr__(self, "beacons", _beacons_from(self.beacons))
@@ -192,7 +198,8 @@ class ScenarioParams(ModelParams):
     def build(self) -> "Scenario":
         return Scenario(model=self.model, duration=self.duration, x0=np.asarray(self.x0),
                         P0=np.diag(np.asarray(self.P0)), beacons=self.beacons,
-                        loss=tuple((e.beacon, e.time) for e in self.loss), name=self.name)
+                        loss=tuple((e.beacon, e.time) for e in self.loss), name=self.name,
+                        first_bearing=self.first_bearing)
 
 
 def run_streams(seed: int, run: int) -> dict[str, np.random.Generator]:
@@ -238,7 +245,7 @@ def simulate(scenario: Scenario, planner: Planner, ukf: UKFParams, seed: int, ru
     meas_noise = np.stack([d["measurement"] for d in draws])        # (N, K+1, B)
     active = np.broadcast_to(active_mask(scenario.loss, B, t), (N, K + 1, B))
     heard = active.copy()
-    heard[:, 0] = False
+    heard[:, 0] = scenario.first_bearing & active[:, 0]
 
     out = Trajectory.allocate(runs.copy(), t, n_beacons=B, plan_points=planner.plan_points)
     out.heard[:], out.beacons[:] = heard, beacons
@@ -249,8 +256,39 @@ def simulate(scenario: Scenario, planner: Planner, ukf: UKFParams, seed: int, ru
     cov = np.broadcast_to(scenario.P0, (N, 3, 3)).copy()
     out.estimate[:, 0], out.covariance[:, 0] = mean, cov
 
-    state = planner.init_state([s["planner"] for s in streams], model)
     failed = np.zeros(N, dtype=bool)
+
+    def measure(k, truth):
+        """Bearings (N, B) at step k from the true states (N, 3); NaN where not heard."""
+        b = beacons[:, k]
+        z = wrap(bearings(truth, b)
+                 + np.sqrt(measurement_variance(truth, b, model)) * meas_noise[:, k])
+        out.bearings[:, k] = np.where(heard[:, k], z, np.nan)
+        return z
+
+    def accept(k, m_new, P_new):
+        """The belief after the update at step k; a run whose covariance is no longer
+        positive definite (or whose mean is not finite) fails there and keeps its last one."""
+        nonlocal failed
+        ok = cholesky3(P_new)[1] & np.all(np.isfinite(m_new), axis=-1)
+        newly = ~ok & ~failed
+        for i in np.flatnonzero(newly):
+            exc = CovarianceNotPositiveDefinite("filter", (np.array([i]),), runs=[runs[i]])
+            out.error[i] = f"{exc} at step {k}"
+            out.failed_step[i] = k
+        failed = failed | newly
+        # A failed run keeps its last good belief so the batch stays well defined.
+        m = np.where(failed[:, None], mean, m_new)
+        P = np.where(failed[:, None, None], cov, P_new)
+        out.estimate[:, k], out.covariance[:, k] = m, P
+        return m, P
+
+    if scenario.first_bearing:
+        z = measure(0, out.truth[:, 0])
+        m_new, P_new = update(mean, cov, z, heard[:, 0], beacons[:, 0], model, ukf, check=False)
+        mean, cov = accept(0, m_new, P_new)
+
+    state = planner.init_state([s["planner"] for s in streams], model)
     for k in range(K + 1):
         belief = Belief(mean=mean, cov=cov, beacons=beacons[:, k],
                         beacon_velocity=beacon_vel[:, k], heard=active[:, k])
@@ -264,23 +302,10 @@ def simulate(scenario: Scenario, planner: Planner, ukf: UKFParams, seed: int, ru
         truth = kinematics(out.truth[:, k], decision.omega, model) + process[:, k]
         truth[:, 2] = wrap(truth[:, 2])
         out.truth[:, k + 1] = truth
-        b_next = beacons[:, k + 1]
-        z = wrap(bearings(truth, b_next)
-                 + np.sqrt(measurement_variance(truth, b_next, model)) * meas_noise[:, k + 1])
-        out.bearings[:, k + 1] = np.where(heard[:, k + 1], z, np.nan)
+        z = measure(k + 1, truth)
 
         m_pred, P_pred, pts = predict(mean, cov, decision.omega, model, ukf, check=False)
-        m_new, P_new = update(m_pred, P_pred, z, heard[:, k + 1], b_next, model, ukf,
+        m_new, P_new = update(m_pred, P_pred, z, heard[:, k + 1], beacons[:, k + 1], model, ukf,
                               points=pts, check=False)
-        ok = cholesky3(P_new)[1] & np.all(np.isfinite(m_new), axis=-1)
-        newly = ~ok & ~failed
-        for i in np.flatnonzero(newly):
-            exc = CovarianceNotPositiveDefinite("filter", (np.array([i]),), runs=[runs[i]])
-            out.error[i] = f"{exc} at step {k + 1}"
-            out.failed_step[i] = k + 1
-        failed |= newly
-        # A failed run keeps its last good belief so the batch stays well defined.
-        mean = np.where(failed[:, None], mean, m_new)
-        cov = np.where(failed[:, None, None], cov, P_new)
-        out.estimate[:, k + 1], out.covariance[:, k + 1] = mean, cov
+        mean, cov = accept(k + 1, m_new, P_new)
     return out

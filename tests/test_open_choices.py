@@ -1,0 +1,117 @@
+"""The choices the paper leaves open as config keys: beacon motion on arrival, a bearing at
+k = 0, the discretisation of Q (docs/MODEL.md §Choices the paper leaves open). Each default
+is today's behaviour; each alternative is checked against a closed form or an invariant."""
+import numpy as np
+import pytest
+
+from aoa_ipp.beacons import RandomWaypointBeacons
+from aoa_ipp.model import ModelParams, bearings, measurement_variance
+from aoa_ipp.angles import wrap
+from aoa_ipp.planners import make_planner
+from aoa_ipp.schema import ParamError
+from aoa_ipp.simulate import Scenario, ScenarioParams, run_streams, simulate
+from aoa_ipp.ukf import UKFParams, update
+
+
+def test_stopping_beacon_stays_at_its_first_target():
+    rng_seed, n = 4, 800  # 800 s at 50 m/s: 40 km, more than the 28.3 km diagonal
+    pos, vel = RandomWaypointBeacons(3, 20.0, 0.05, on_arrival="stop").track(
+        n, 1.0, np.random.default_rng(rng_seed))
+    # the same draws as the model: start (3, 2), then the first targets (3, 2)
+    rng = np.random.default_rng(rng_seed)
+    start, target = rng.uniform(-10, 10, (3, 2)), rng.uniform(-10, 10, (3, 2))
+    np.testing.assert_array_equal(pos[0], start)
+    np.testing.assert_allclose(pos[-1], target, atol=1e-12)
+    arrival = np.ceil(np.linalg.norm(target - start, axis=-1) / 0.05).astype(int)
+    for b in range(3):
+        a = arrival[b]
+        assert np.all(pos[a:, b] == pos[-1, b])                 # stays at its target
+        assert np.all(vel[a:, b] == 0.0)                        # with velocity 0
+        step = np.linalg.norm(np.diff(pos[:a, b], axis=0), axis=-1)
+        np.testing.assert_allclose(step, 0.05, rtol=1e-9)      # straight at speed before
+
+
+def test_bouncing_beacon_stays_in_the_square_and_matches_a_step_by_step_reflection():
+    area, speed, n = 4.0, 0.3, 500
+    pos, vel = RandomWaypointBeacons(3, area, speed, on_arrival="bounce").track(
+        n, 1.0, np.random.default_rng(2))
+    h = area / 2
+    assert np.all(np.abs(pos) <= h + 1e-12)
+    np.testing.assert_allclose(np.linalg.norm(vel, axis=-1), speed)
+    # oracle: move one step, reflect any coordinate past an edge (hop < area: at most once)
+    rng = np.random.default_rng(2)
+    p, g = rng.uniform(-h, h, (3, 2)), rng.uniform(-h, h, (3, 2))
+    v = speed * (g - p) / np.linalg.norm(g - p, axis=-1, keepdims=True)
+    for k in range(n):
+        np.testing.assert_allclose(pos[k], p, atol=1e-9)
+        np.testing.assert_allclose(vel[k], v, atol=1e-12)
+        p = p + v
+        hi, lo = p > h, p < -h
+        p = np.where(hi, 2 * h - p, np.where(lo, -2 * h - p, p))
+        v = np.where(hi | lo, -v, v)
+    bounced = np.sign(np.diff(vel[:, :, 0], axis=0)) != 0
+    assert bounced.any()  # the walls were hit
+
+
+def test_new_target_is_the_default_and_on_arrival_is_checked():
+    assert RandomWaypointBeacons().on_arrival == "new_target"
+    a = RandomWaypointBeacons(3, 10.0, 0.05).track(300, 1.0, np.random.default_rng(0))
+    b = RandomWaypointBeacons(3, 10.0, 0.05, on_arrival="new_target").track(
+        300, 1.0, np.random.default_rng(0))
+    assert all(np.array_equal(x, y) for x, y in zip(a, b))
+    with pytest.raises(ParamError, match="on_arrival"):
+        RandomWaypointBeacons(on_arrival="wrap")
+
+
+@pytest.mark.parametrize("name, factor", [("qT2_half", 2.0**2 / 2), ("qT", 2.0), ("qT2", 4.0)])
+def test_q_discretizations_give_their_formulas(name, factor):
+    q = (1e-4, 2e-4, 3e-5)
+    Q = ModelParams(q=q, T=2.0, q_discretization=name).Q
+    np.testing.assert_allclose(Q, np.diag(np.array(q) * factor), rtol=1e-15)
+
+
+def test_q_default_and_the_simulated_process_noise_follow_it():
+    assert ModelParams().q_discretization == "qT2_half"
+    # the truth's process noise is drawn with Q: same normals, scaled by sqrt of the diagonal
+    sc = {d: Scenario(ModelParams(q_discretization=d), 5.0, [0.0, 0.0, np.pi],
+                      np.diag([2.25, 2.25, 0.0076]), RandomWaypointBeacons(3, 20.0, 0.05))
+          for d in ("qT2_half", "qT")}
+    a = simulate(sc["qT2_half"], make_planner("straight"), UKFParams(), seed=1, runs=[0])
+    b = simulate(sc["qT"], make_planner("straight"), UKFParams(), seed=1, runs=[0])
+    # straight flight (omega = 0): the heading is a random walk of the process noise
+    da, db = np.diff(a.truth[0, :, 2]), np.diff(b.truth[0, :, 2])
+    np.testing.assert_allclose(db, da * np.sqrt(2.0), rtol=1e-9)  # T = 1: qT / (qT^2/2) = 2
+
+
+def test_first_bearing_updates_the_k0_estimate():
+    base = dict(model=ModelParams(), duration=10.0, x0=[0.0, 0.0, np.pi],
+                P0=np.diag([2.25, 2.25, 0.0076]), beacons=RandomWaypointBeacons(3, 20.0, 0.05))
+    off = simulate(Scenario(**base), make_planner("straight"), UKFParams(), seed=2, runs=[0, 1])
+    on = simulate(Scenario(**base, first_bearing=True), make_planner("straight"), UKFParams(),
+                  seed=2, runs=[0, 1])
+    # without it k = 0 is the prior; with it the k = 0 bearings are heard and used
+    assert not off.heard[:, 0].any() and on.heard[:, 0].all()
+    np.testing.assert_allclose(off.covariance[:, 0], np.broadcast_to(base["P0"], (2, 3, 3)))
+    prior = off.estimate[:, 0]
+    # the bearings: Eq. 4-7 at the true start with the run's own k = 0 measurement noise
+    noise = np.stack([run_streams(2, r)["measurement"].standard_normal((11, 3))[0] for r in (0, 1)])
+    truth0, b0 = on.truth[:, 0], on.beacons[:, 0]
+    z = wrap(bearings(truth0, b0) + np.sqrt(measurement_variance(truth0, b0, ModelParams())) * noise)
+    np.testing.assert_allclose(on.bearings[:, 0], z, rtol=1e-12)
+    m, P = update(prior, np.broadcast_to(base["P0"], (2, 3, 3)), z, np.ones((2, 3), bool), b0,
+                  ModelParams(), UKFParams())
+    np.testing.assert_allclose(on.estimate[:, 0], m, rtol=1e-12)
+    np.testing.assert_allclose(on.covariance[:, 0], P, rtol=1e-12)
+    assert np.all(np.linalg.det(P) < np.linalg.det(base["P0"]))
+    # the truth and the beacons are the same draws either way (common random numbers)
+    np.testing.assert_array_equal(on.beacons, off.beacons)
+    np.testing.assert_array_equal(on.truth[:, 0], off.truth[:, 0])
+
+
+def test_the_config_keys_reach_the_scenario():
+    sp = ScenarioParams.from_dict({"first_bearing": True, "q_discretization": "qT",
+                                   "beacons": {"kind": "random_waypoint", "on_arrival": "stop"}})
+    sc = sp.build()
+    assert sc.first_bearing and sc.model.q_discretization == "qT"
+    assert sc.beacons.on_arrival == "stop"
+    assert ScenarioParams().build().first_bearing is False
