@@ -4,6 +4,10 @@ VENV   := .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed-stamp
 RUNS   ?= 100
+# independent replications of the sweep (a sweep over seed=0,...,REPS-1); 1 = the paper's experiment
+REPS   ?= 1
+SWEEP_DIR = $(if $(filter 1,$(REPS)),$(OUT)/table2_3,$(OUT)/table2_3_x$(REPS))
+SWEEP_SEEDS = $(if $(filter 1,$(REPS)),,seed=$(shell seq -s, 0 $$(($(REPS) - 1))))
 OUT    ?= results
 CI_OUT ?= results/ci
 CI_EXPERIMENTS := ci_s1 ci_s4 ci_s4_lsla
@@ -30,12 +34,12 @@ test: $(STAMP)  ## run the test suite (fast; excludes tests marked slow)
 test-all: $(STAMP)  ## run every test, the slow ones too
 	$(BIN)/python -m pytest -q
 
-sweep: $(STAMP)  ## reproduce the paper's Tables 2-3 (scenario 1, l=1..4 x m=3..7, RUNS runs each; resumable)
-	$(BIN)/aoa-run -m experiment=table2_3 runs=$(RUNS) out=$(OUT)/table2_3
-	$(BIN)/aoa-analyze $(OUT)/table2_3
+sweep: $(STAMP)  ## reproduce the paper's Tables 2-3 (scenario 1, l=1..4 x m=3..7, RUNS runs each; REPS=10: ten replications; resumable)
+	$(BIN)/aoa-run -m experiment=table2_3 runs=$(RUNS) out=$(SWEEP_DIR) $(SWEEP_SEEDS)
+	$(BIN)/aoa-analyze $(SWEEP_DIR)
 
-analyze: $(STAMP)  ## analyze the sweep in $(OUT)/table2_3 again (tables, figures, metrics.json)
-	$(BIN)/aoa-analyze $(OUT)/table2_3
+analyze: $(STAMP)  ## analyze the sweep in $(OUT)/table2_3 (REPS=10: $(OUT)/table2_3_x10) again (tables, figures, metrics.json)
+	$(BIN)/aoa-analyze $(SWEEP_DIR)
 
 ci-sweep: $(STAMP)  ## run the small fixed CI sweep afresh (scenario 1 at l=1..3, m=3; scenario 4 shortened, LSLA and RIG)
 	rm -rf $(CI_OUT)

@@ -24,6 +24,7 @@ import numpy as np
 
 from . import metrics as M
 from .load import CellError, describe, find_cells, label, load_cell
+from .replications import group_cells, replicated_row, replication_key
 
 PROG = "aoa-analyze"
 SERIES_COLUMNS = ("t", "A", "Jbar", "pcrlb", "nees")
@@ -101,6 +102,7 @@ def analyze_cell(cell_dir, window_s: float | None = None, band: float = M.DEFAUL
     out["window_s"] = w
     out["band"] = float(band)
     out["settling"] = settling
+    out["seed"] = (cell.config or {}).get("seed")
     _put_metrics(out, "main", cm, cell)
     out["runs_used"] = cell.n_runs
     out["runs_failed"] = len(failed_list)
@@ -286,6 +288,7 @@ def main(argv=None) -> int:
         return _fail(f"{root}: no cells found (no cell.json or run_*.mcap below it)")
     single = cells == [root]
     results: list[tuple[str, dict | None, str | None]] = []
+    replication_keys: dict[str, str] = {}
     n = len(cells)
     for i, cdir in enumerate(cells, 1):
         rel = "." if cdir == root else str(cdir.relative_to(root))
@@ -301,6 +304,7 @@ def main(argv=None) -> int:
             print(f"[{i}/{n}] {rel}: FAILED - {type(exc).__name__}: {exc}", file=sys.stderr)
             continue
         results.append((rel, m, None))
+        replication_keys[rel] = replication_key(cell.config)
         print(f"[{i}/{n}] {rel}: {_brief(m)}", file=sys.stderr)
         for p in cell.problems:
             print(f"    skipped {p}", file=sys.stderr)
@@ -319,8 +323,14 @@ def main(argv=None) -> int:
             w.writerow(_summary_row(rel, m, err))
     print(f"wrote {root / 'summary.csv'} ({len(results)} cells, {len(ok)} analysed)")
 
+    table_rows = [m for _, m in ok]
+    groups = group_cells([(rel, m, replication_keys[rel]) for rel, m in ok])
+    if any(len(rows) > 1 for _, rows in groups):
+        table_rows = [replicated_row(rows) if len(rows) > 1 else rows[0] for _, rows in groups]
+        _write_replications(root, groups)
+
     from .tables import to_terminal, write_tables
-    tables = write_tables([m for _, m in ok], root)
+    tables = write_tables(table_rows, root)
     for t in tables:
         print()
         print(to_terminal(t), end="")
@@ -341,6 +351,26 @@ def main(argv=None) -> int:
               + ", ".join(rel for rel, _ in failed), file=sys.stderr)
         return 1
     return 1 if figure_error else 0
+
+
+def _write_replications(root: Path, groups: list) -> None:
+    """replications.csv and replications.json (the groups of cells that differ only in
+    seed, :mod:`analysis.replications`), one line per group on the terminal."""
+    from . import replications as R
+
+    summaries = []
+    with open(root / "replications.csv", "w", newline="") as f:
+        w = csv.writer(f, lineterminator="\n")
+        w.writerow(R.csv_columns())
+        for paths, rows in groups:
+            s = R.summarize_group(rows)
+            summaries.append({"cells": paths, "label": rows[0].get("label"), **s})
+            w.writerow([_fmt_csv(v) for v in R.csv_row(paths, rows, s)])
+            if len(rows) > 1:
+                print(R.terminal_line(rows, s))
+    (root / "replications.json").write_text(
+        json.dumps(_json_clean(summaries), indent=2, allow_nan=False) + "\n")
+    print(f"wrote {root / 'replications.csv'} ({len(groups)} groups of cells that differ only in seed)")
 
 
 def _sweep_figures(root: Path, ok: list, tables: list) -> None:

@@ -101,8 +101,15 @@ def build_table(cells: dict, which: str) -> dict:
                 if isinstance(ci, (list, tuple)) and len(ci) == 2 and all(_finite(c) for c in ci):
                     e["lo"], e["hi"] = ci[0] / spec["scale"], ci[1] / spec["scale"]
             entries[(l, m)] = e
+    reps = {r.get("replications") for r in cells.values() if r.get("replications")}
+    interval = spec["interval"] + " over runs"
+    if reps:
+        interval = ("median over replications (seeds) with the order-statistic interval of "
+                    "the median, its exact coverage in replications.csv (>= 95 % from 6 "
+                    "replications on); a cell of one seed shows its interval over runs")
     return {"which": which, "title": spec["title"], "rows": ls, "cols": ms,
-            "entries": entries, "fmt": spec["fmt"], "interval": spec["interval"]}
+            "entries": entries, "fmt": spec["fmt"], "interval": interval,
+            "replications": sorted(reps)}
 
 
 def _cell_text(e: dict, fmt, notes: list) -> str:
@@ -123,6 +130,11 @@ def _runs_line(table: dict) -> str:
     if not counts:
         return "No cell of this table was run."
     common = max(set(counts), key=counts.count)
+    reps = table.get("replications") or []
+    if reps:
+        each = " or ".join(str(r) for r in reps)
+        return (f"Each value is the median of {each} replications of {common} runs"
+                + ("." if len(set(counts)) == 1 else " (runs per replication differ)."))
     if len(set(counts)) == 1:
         return f"Each value rests on {common} runs."
     other = ", ".join(f"l={l} m={m}: {e['runs']}" for (l, m), e in table["entries"].items()
@@ -137,7 +149,7 @@ def to_markdown(table: dict) -> str:
     head = "| l \\ m | " + " | ".join(str(m) for m in table["cols"]) + " |"
     sep = "|---|" + "---|" * len(table["cols"])
     lines = [f"### {table['title']}", "",
-             f"Ours with its 95 % interval over runs ({table.get('interval', 'bootstrap')}), "
+             f"Ours with its 95 % interval ({table.get('interval', 'bootstrap over runs')}), "
              "the paper's value in parentheses.",
              "", head, sep]
     for l in table["rows"]:
