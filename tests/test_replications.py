@@ -88,3 +88,24 @@ def test_aoa_analyze_groups_cells_that_differ_only_in_seed(tmp_path):
     own = [cells[f"planner.l=1,planner.m=3,seed={s}"]["avg_objective"] for s in seeds]
     assert f"{np.median(own) / 1e-11:.3g}" in table2 or f"{np.median(own) / 1e-11:.2f}" in table2
     assert "3 replications (seeds 0, 1, 2)" in res.stdout
+
+
+def test_settling_report_gives_both_definitions_per_band(tmp_path):
+    """analysis.settling: every (series, definition, band) of a cell equals settling_time
+    on the series computed from the very arrays written."""
+    from analysis import metrics as M
+    from analysis.settling import BANDS, settling_rows, to_markdown
+
+    written = make_cell(tmp_path / "c", runs=6)
+    truth = np.stack([w["truth"] for w in written])
+    est = np.stack([w["estimate"] for w in written])
+    A = M.actual_objective(M.errors(truth, est))
+    t = written[0]["t"]
+    (row,) = settling_rows(tmp_path / "c")
+    assert row["runs"] == 6 and row["window_s"] == 100.0
+    for d in M.SETTLING_DEFINITIONS:
+        for b in BANDS:
+            want = M.settling_time(A, t, 100.0, b, d)
+            got = row["values"][("A", d, b)]
+            assert got == want or (np.isnan(got) and np.isnan(want))
+    assert to_markdown([row]).count("\n") == 4  # header, rule, A, Jbar
