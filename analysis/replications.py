@@ -164,3 +164,64 @@ def terminal_line(rows: list[dict], summary: dict) -> str:
         parts.append(metric.brief.format(text + ")"))
     return (f"{rows[0].get('label')}: {summary['replications']} replications (seeds "
             f"{', '.join(str(s) for s in summary['seeds'])}): " + ", ".join(parts))
+
+
+def paired_effects(base: dict[int, dict], option: dict[int, dict], level: float = 0.95) -> dict:
+    """Effect of an option against a baseline, paired by seed (the same beacons and noises):
+    per seed the factor ``avg_objective(option) / avg_objective(base)`` and the shift
+    ``settling_time_s(option) - settling_time_s(base)``; per effect the median over the
+    seeds, its order-statistic interval and coverage (:func:`median_interval`) and ``n``.
+    ``base``/``option``: metrics.json dicts by seed."""
+    seeds = sorted(set(base) & set(option))
+    out = {"seeds": seeds}
+    for name, key, op in (("factor", "avg_objective", lambda a, b: a / b),
+                          ("shift_s", "settling_time_s", lambda a, b: a - b),
+                          ("nees_shift", "nees_mean", lambda a, b: a - b)):
+        vals = np.array([op(option[s][key], base[s][key]) for s in seeds
+                         if _finite(option[s].get(key)) and _finite(base[s].get(key))])
+        lo, hi, cov = median_interval(vals, level)
+        out[name] = {"median": float(np.median(vals)) if vals.size else float("nan"),
+                     "median_ci": [lo, hi], "coverage": cov, "n": int(vals.size),
+                     "values": vals.tolist()}
+    return out
+
+
+def _by_seed(path) -> dict[int, dict]:
+    from pathlib import Path
+
+    rows = [json.loads(p.read_text()) for p in sorted(Path(path).rglob("metrics.json"))]
+    return {int(r["seed"]): r for r in rows if r.get("seed") is not None}
+
+
+def main(argv=None) -> int:
+    """``python -m analysis.replications BASELINE OPTION...``: the paired effects of each
+    option sweep against the baseline sweep (directories analysed by aoa-analyze, one cell
+    per seed), as a markdown table."""
+    import argparse
+
+    p = argparse.ArgumentParser(prog="python -m analysis.replications", description=main.__doc__)
+    p.add_argument("baseline")
+    p.add_argument("options", nargs="+")
+    args = p.parse_args(argv)
+    base = _by_seed(args.baseline)
+    print("| option | seeds | runs | factor on avg objective | settling shift, s | NEES shift |")
+    print("|---|---|---|---|---|---|")
+    for path in args.options:
+        opt = _by_seed(path)
+        e = paired_effects(base, opt)
+        runs = sorted({opt[s].get("runs_used") for s in e["seeds"]})
+
+        def text(x, fmt):
+            lo, hi = x["median_ci"]
+            return (f"{format(x['median'], fmt)} [{format(lo, fmt)}, {format(hi, fmt)}] "
+                    f"({100 * x['coverage']:.1f} %, n={x['n']})")
+        print(f"| {path} | {len(e['seeds'])} | {'/'.join(map(str, runs))} | "
+              f"{text(e['factor'], '.2f')} | {text(e['shift_s'], '+.0f')} | "
+              f"{text(e['nees_shift'], '+.2f')} |")
+    return 0
+
+
+if __name__ == "__main__":
+    import sys
+
+    sys.exit(main())

@@ -109,3 +109,18 @@ def test_settling_report_gives_both_definitions_per_band(tmp_path):
             got = row["values"][("A", d, b)]
             assert got == want or (np.isnan(got) and np.isnan(want))
     assert to_markdown([row]).count("\n") == 4  # header, rule, A, Jbar
+
+
+def test_paired_effects_pair_by_seed():
+    from analysis.replications import paired_effects
+
+    base = {s: {"avg_objective": v, "settling_time_s": t, "nees_mean": 3.0}
+            for s, v, t in [(0, 1.0, 100.0), (1, 2.0, 150.0), (2, 4.0, 120.0), (3, 1.0, 90.0)]}
+    opt = {s: {"avg_objective": f * base[s]["avg_objective"],
+               "settling_time_s": base[s]["settling_time_s"] + d, "nees_mean": 3.5}
+           for s, f, d in [(0, 2.0, 10.0), (1, 3.0, -20.0), (2, 2.5, 0.0), (4, 9.0, 0.0)]}
+    e = paired_effects(base, opt)
+    assert e["seeds"] == [0, 1, 2]  # seed 3 has no option, seed 4 no baseline
+    assert e["factor"]["median"] == pytest.approx(2.5) and e["factor"]["median_ci"] == pytest.approx([2.0, 3.0])
+    assert e["shift_s"]["values"] == [10.0, -20.0, 0.0] and e["shift_s"]["median"] == 0.0
+    assert e["nees_shift"]["median"] == pytest.approx(0.5) and e["factor"]["coverage"] == 0.75
