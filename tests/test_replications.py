@@ -118,7 +118,8 @@ def test_paired_effects_pair_by_seed():
             for s, v, t in [(0, 1.0, 100.0), (1, 2.0, 150.0), (2, 4.0, 120.0), (3, 1.0, 90.0)]}
     opt = {s: {"avg_objective": f * base[s]["avg_objective"],
                "settling_time_s": base[s]["settling_time_s"] + d, "nees_mean": 3.5}
-           for s, f, d in [(0, 2.0, 10.0), (1, 3.0, -20.0), (2, 2.5, 0.0), (4, 9.0, 0.0)]}
+           for s, f, d in [(0, 2.0, 10.0), (1, 3.0, -20.0), (2, 2.5, 0.0)]}
+    opt[4] = {"avg_objective": 9.0, "settling_time_s": 1.0, "nees_mean": 9.0}
     e = paired_effects(base, opt)
     assert e["seeds"] == [0, 1, 2]  # seed 3 has no option, seed 4 no baseline
     assert e["factor"]["median"] == pytest.approx(2.5) and e["factor"]["median_ci"] == pytest.approx([2.0, 3.0])
