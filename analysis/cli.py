@@ -24,6 +24,7 @@ import numpy as np
 
 from . import metrics as M
 from .load import CellError, describe, find_cells, label, load_cell
+from .replications import group_cells, replicated_row, replication_key
 
 PROG = "aoa-analyze"
 SERIES_COLUMNS = ("t", "A", "Jbar", "pcrlb", "nees")
@@ -76,7 +77,7 @@ def _json_clean(x):
 
 def analyze_cell(cell_dir, window_s: float | None = None, band: float = M.DEFAULT_BAND,
                  n_boot: int = M.DEFAULT_BOOTSTRAP, seed: int = M.DEFAULT_SEED,
-                 figures: bool = True) -> tuple[dict, object]:
+                 figures: bool = True, settling: str = M.DEFAULT_SETTLING) -> tuple[dict, object]:
     """Analyse one cell: write metrics.json, series.csv (and figures); return (metrics, cell).
 
     Raises :class:`analysis.load.CellError` when the cell has nothing to analyse.
@@ -89,7 +90,7 @@ def analyze_cell(cell_dir, window_s: float | None = None, band: float = M.DEFAUL
     cm = M.summarize(cell.t, a["truth"], a["estimate"], a["covariance"],
                      decision_time_s=a.get("decision_time_s"), pcrlb_series=pc,
                      window_s=w, band=band, n_boot=n_boot, seed=seed, pcrlb_reason=pc_reason,
-                     arrays=a)
+                     arrays=a, settling=settling)
     failed = [p for p in cell.problems if p.kind == "failed"]
     covered = {p.file for p in cell.problems}
     failed_list = [{"file": p.file, "error": p.problem} for p in failed]
@@ -100,6 +101,8 @@ def analyze_cell(cell_dir, window_s: float | None = None, band: float = M.DEFAUL
     out["steps"] = cell.n_steps
     out["window_s"] = w
     out["band"] = float(band)
+    out["settling"] = settling
+    out["seed"] = (cell.config or {}).get("seed")
     _put_metrics(out, "main", cm, cell)
     out["runs_used"] = cell.n_runs
     out["runs_failed"] = len(failed_list)
@@ -252,6 +255,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="final window in s (default: scenario.window_s, else 200 s for <=500 s runs, 500 s beyond)")
     p.add_argument("--band", type=float, default=M.DEFAULT_BAND,
                    help="settling band as a fraction of the log10 excursion (default 0.05)")
+    p.add_argument("--settling", choices=M.SETTLING_DEFINITIONS, default=M.DEFAULT_SETTLING,
+                   help="settling time: the step after the last exit from the band, or the "
+                        "first entry into it (default last-exit)")
     p.add_argument("--bootstrap", type=int, default=M.DEFAULT_BOOTSTRAP,
                    help="bootstrap resamples for the 95%% intervals (0 disables; default 1000)")
     p.add_argument("--seed", type=int, default=M.DEFAULT_SEED, help="bootstrap seed (default 0)")
@@ -286,12 +292,13 @@ def main(argv=None) -> int:
         return _fail(f"{root}: no cells found (no cell.json or run_*.mcap below it)")
     single = cells == [root]
     results: list[tuple[str, dict | None, str | None]] = []
+    replication_keys: dict[str, str] = {}
     n = len(cells)
     for i, cdir in enumerate(cells, 1):
         rel = "." if cdir == root else str(cdir.relative_to(root))
         try:
             m, cell = analyze_cell(cdir, args.window_s, args.band, args.bootstrap, args.seed,
-                                   figures=not args.no_figures)
+                                   figures=not args.no_figures, settling=args.settling)
         except CellError as exc:
             results.append((rel, None, str(exc)))
             print(f"[{i}/{n}] {rel}: FAILED - {exc}", file=sys.stderr)
@@ -301,6 +308,7 @@ def main(argv=None) -> int:
             print(f"[{i}/{n}] {rel}: FAILED - {type(exc).__name__}: {exc}", file=sys.stderr)
             continue
         results.append((rel, m, None))
+        replication_keys[rel] = replication_key(cell.config)
         print(f"[{i}/{n}] {rel}: {_brief(m)}", file=sys.stderr)
         for p in cell.problems:
             print(f"    skipped {p}", file=sys.stderr)
@@ -319,8 +327,14 @@ def main(argv=None) -> int:
             w.writerow(_summary_row(rel, m, err))
     print(f"wrote {root / 'summary.csv'} ({len(results)} cells, {len(ok)} analysed)")
 
+    table_rows = [m for _, m in ok]
+    groups = group_cells([(rel, m, replication_keys[rel]) for rel, m in ok])
+    if any(len(rows) > 1 for _, rows in groups):
+        table_rows = [replicated_row(rows) if len(rows) > 1 else rows[0] for _, rows in groups]
+        _write_replications(root, groups)
+
     from .tables import to_terminal, write_tables
-    tables = write_tables([m for _, m in ok], root)
+    tables = write_tables(table_rows, root)
     for t in tables:
         print()
         print(to_terminal(t), end="")
@@ -341,6 +355,26 @@ def main(argv=None) -> int:
               + ", ".join(rel for rel, _ in failed), file=sys.stderr)
         return 1
     return 1 if figure_error else 0
+
+
+def _write_replications(root: Path, groups: list) -> None:
+    """replications.csv and replications.json (the groups of cells that differ only in
+    seed, :mod:`analysis.replications`), one line per group on the terminal."""
+    from . import replications as R
+
+    summaries = []
+    with open(root / "replications.csv", "w", newline="") as f:
+        w = csv.writer(f, lineterminator="\n")
+        w.writerow(R.csv_columns())
+        for paths, rows in groups:
+            s = R.summarize_group(rows)
+            summaries.append({"cells": paths, "label": rows[0].get("label"), **s})
+            w.writerow([_fmt_csv(v) for v in R.csv_row(paths, rows, s)])
+            if len(rows) > 1:
+                print(R.terminal_line(rows, s))
+    (root / "replications.json").write_text(
+        json.dumps(_json_clean(summaries), indent=2, allow_nan=False) + "\n")
+    print(f"wrote {root / 'replications.csv'} ({len(groups)} groups of cells that differ only in seed)")
 
 
 def _sweep_figures(root: Path, ok: list, tables: list) -> None:

@@ -3,7 +3,9 @@
 Per step k = 0..K: the planner decides from the belief at k; for k < K the true vehicle
 moves by Eq. 1 plus process noise, the filter predicts with the same turn rate, the
 beacons heard at k+1 are measured (Eq. 4-7, noise at the true distance) and the filter
-updates. k = 0 is the prior: no measurement is taken.
+updates. k = 0 is the prior: no measurement is taken, unless ``scenario.first_bearing``
+(then the beacons heard at k = 0 are measured and the prior updated before the first
+decision).
 
 Randomness: run ``i`` of seed ``s`` owns ``SeedSequence(s, spawn_key=(i,))`` — the i-th
 child of ``SeedSequence(s).spawn(runs)`` — split into six streams (initial error, beacon
@@ -28,8 +30,8 @@ from .schema import ParamError, Params, param, rules
 from .planners.base import Belief, Planner
 from .trajectory import Trajectory
 from .estimators.base import Estimator, keep_where
-from .estimators.ukf import as_estimator
-from .ukf import CovarianceNotPositiveDefinite, UKFParams, cholesky3
+from .estimators.ukf import UKFEstimator, as_estimator
+from .ukf import CovarianceNotPositiveDefinite, UKFParams, cholesky3, update
 
 #: The named random streams of a run, by index (append new ones at the end only).
 STREAMS = ("initial", "beacons", "process", "measurement", "planner", "estimator")
@@ -40,7 +42,8 @@ class Scenario:
     """One experiment's world: model, duration, start, prior, beacons, beacon losses.
 
     x0 (3,) true start; P0 (3, 3) prior covariance (the filter starts at x0 + e,
-    e ~ N(0, P0)); loss: ``(beacon, time)`` pairs.
+    e ~ N(0, P0)); loss: ``(beacon, time)`` pairs; ``first_bearing``: the beacons heard
+    at k = 0 are measured and the prior is updated with them before the first decision.
     """
 
     model: ModelParams
@@ -50,6 +53,7 @@ class Scenario:
     beacons: StationaryBeacons | RandomWaypointBeacons
     loss: tuple[tuple[int, float], ...] = ()
     name: str = ""
+    first_bearing: bool = False
 
     def __post_init__(self):
         x0 = np.asarray(self.x0, dtype=float).reshape(3)
@@ -145,6 +149,8 @@ class ScenarioParams(ModelParams):
     loss: tuple[LossEvent, ...] = param((), doc="beacon losses [{beacon, time}, ...]")
     window_s: float = param(200.0, rules.positive(), unit="s",
                             doc="final window of the average objective and settling time")
+    first_bearing: bool = param(False, doc="measure the beacons at k = 0 and update the "
+                                "prior before the first decision (default: k = 0 is the prior)")
 
     def __post_init__(self):
         object.__setattr__(self, "beacons", _beacons_from(self.beacons))
@@ -196,7 +202,8 @@ class ScenarioParams(ModelParams):
     def build(self) -> "Scenario":
         return Scenario(model=self.model, duration=self.duration, x0=np.asarray(self.x0),
                         P0=np.diag(np.asarray(self.P0)), beacons=self.beacons,
-                        loss=tuple((e.beacon, e.time) for e in self.loss), name=self.name)
+                        loss=tuple((e.beacon, e.time) for e in self.loss), name=self.name,
+                        first_bearing=self.first_bearing)
 
 
 def run_streams(seed: int, run: int) -> dict[str, np.random.Generator]:
@@ -251,7 +258,7 @@ def simulate(scenario: Scenario, planner: Planner, estimator: Estimator | UKFPar
     meas_noise = np.stack([d["measurement"] for d in draws])        # (N, K+1, B)
     active = np.broadcast_to(active_mask(scenario.loss, B, t), (N, K + 1, B))
     heard = active.copy()
-    heard[:, 0] = False
+    heard[:, 0] = scenario.first_bearing & active[:, 0]
 
     out = Trajectory.allocate(runs.copy(), t, n_beacons=B, plan_points=planner.plan_points)
     out.heard[:], out.beacons[:] = heard, beacons
@@ -259,13 +266,38 @@ def simulate(scenario: Scenario, planner: Planner, estimator: Estimator | UKFPar
     out.truth[:, 0, 2] = wrap(scenario.x0[2])
     mean0 = scenario.x0 + np.stack([d["initial_error"] for d in draws])
     mean0[:, 2] = wrap(mean0[:, 2])
-    filt, summary = estimator.init_state(mean0, scenario.P0, [s["estimator"] for s in streams],
-                                         model)
+
+    def measure(k, truth):
+        """Bearings (N, B) at step k from the true states (N, 3); NaN where not heard."""
+        b = beacons[:, k]
+        z = wrap(bearings(truth, b)
+                 + np.sqrt(measurement_variance(truth, b, model)) * meas_noise[:, k])
+        out.bearings[:, k] = np.where(heard[:, k], z, np.nan)
+        return z
+
+    P0 = scenario.P0
+    failed = np.zeros(N, dtype=bool)
+    if scenario.first_bearing:
+        # The bearings of k = 0 update the Gaussian prior by the UKF update and the filter
+        # starts from the result: exact for the UKF, the only estimator it is allowed with.
+        if not isinstance(estimator, UKFEstimator):
+            raise ValueError(f"scenario.first_bearing is implemented for estimator=ukf only "
+                             f"(got {estimator.name})")
+        z0 = measure(0, out.truth[:, 0])
+        P_prior = np.broadcast_to(P0, (N, 3, 3))
+        m_new, P_new = update(mean0, P_prior, z0, heard[:, 0], beacons[:, 0], model, ukf,
+                              check=False)
+        failed = ~(cholesky3(P_new)[1] & np.all(np.isfinite(m_new), axis=-1))
+        for i in np.flatnonzero(failed):
+            exc = CovarianceNotPositiveDefinite("filter", (np.array([i]),), runs=[runs[i]])
+            out.error[i], out.failed_step[i] = f"{exc} at step 0", 0
+        mean0 = np.where(failed[:, None], mean0, m_new)
+        P0 = np.where(failed[:, None, None], P_prior, P_new)
+    filt, summary = estimator.init_state(mean0, P0, [s["estimator"] for s in streams], model)
     mean, cov = summary.mean, summary.cov
     out.estimate[:, 0], out.covariance[:, 0] = mean, cov
 
     state = planner.init_state([s["planner"] for s in streams], model)
-    failed = np.zeros(N, dtype=bool)
     for k in range(K + 1):
         belief = Belief(mean=mean, cov=cov, beacons=beacons[:, k],
                         beacon_velocity=beacon_vel[:, k], heard=active[:, k])
@@ -279,12 +311,10 @@ def simulate(scenario: Scenario, planner: Planner, estimator: Estimator | UKFPar
         truth = kinematics(out.truth[:, k], decision.omega, model) + process[:, k]
         truth[:, 2] = wrap(truth[:, 2])
         out.truth[:, k + 1] = truth
-        b_next = beacons[:, k + 1]
-        z = wrap(bearings(truth, b_next)
-                 + np.sqrt(measurement_variance(truth, b_next, model)) * meas_noise[:, k + 1])
-        out.bearings[:, k + 1] = np.where(heard[:, k + 1], z, np.nan)
+        z = measure(k + 1, truth)
 
-        new_filt, step = estimator.step(filt, decision.omega, z, heard[:, k + 1], b_next, model)
+        new_filt, step = estimator.step(filt, decision.omega, z, heard[:, k + 1],
+                                        beacons[:, k + 1], model)
         newly = ~step.ok & ~failed
         for i in np.flatnonzero(newly):
             exc = CovarianceNotPositiveDefinite("filter", (np.array([i]),), runs=[runs[i]])

@@ -434,6 +434,9 @@ def validated(container: dict) -> dict:
         except ParamError as err:
             raise ConfigError.from_param(err, group) from None
         out[group] = {"name": name, **params.to_dict()}
+    if sc.first_bearing and out["estimator"]["name"] != "ukf":
+        raise ConfigError("scenario.first_bearing", "is implemented for estimator=ukf only "
+                          f"(got estimator={out['estimator']['name']})")
     try:
         out["runner"] = RunnerParams.from_dict(container["runner"]).to_dict()
     except ParamError as err:
