@@ -1,5 +1,5 @@
 # Send the cells of a sweep to Slurm, one job-array task per cell, with Hydra's submitit
-# launcher. NOT installed by default:  .venv/bin/pip install "hydra-submitit-launcher>=1.2,<1.3"
+# launcher (the `slurm` extra, installed by `make venv`: pip install -e ".[slurm]").
 #   aoa-run -m hydra/launcher=slurm hydra.launcher.partition=cpu experiment=table2_3
 # Inside each job the cell runs with runner=local on the job's cpus_per_task (runner.workers:
 # null uses the CPUs Slurm allocated). out= must be on a file system the nodes share.
