@@ -4,11 +4,23 @@
     aoa-run scenario=s4 planner=rig planner.r_near=10
     aoa-run -m experiment=table2_3 planner.l=1,2,3,4 planner.m=3,4,5,6,7
     aoa-run runner=dask runner.address=tcp://127.0.0.1:8786 ...
+    aoa-run --dry-run -m experiment=table2_3     # what the sweep would do; writes nothing
+    aoa-run --recompute -m experiment=table2_3   # cells of other code: from scratch
 
-:func:`main` first validates every cell of the run or sweep (:func:`pipeline.precheck.precheck`),
-so a bad value fails before anything runs or any file is written: one line
-``aoa-run: error: <key>: <rule>`` on stderr, exit status 2 (set ``HYDRA_FULL_ERROR=1`` for
-the traceback). It then hands the command line to the ``hydra.main`` task, which runs one
+:func:`main` first validates every cell of the run or sweep
+(:func:`pipeline.precheck.precheck_cells`), so a bad value fails before anything runs or any
+file is written: one line ``aoa-run: error: <key>: <rule>`` on stderr, exit status 2 (set
+``HYDRA_FULL_ERROR=1`` for the traceback). Every cell directory is checked the same way
+(:func:`pipeline.cell.check_cell`): one that holds another config's runs, or runs of other
+code (:mod:`pipeline.provenance`), is refused, exit 2, nothing written or removed.
+
+aoa-run's own flags (anywhere on the command line, never passed to Hydra):
+``--dry-run`` prints one line per cell (directory, config hash, runs kept / to compute)
+and a total, writes nothing and exits 0; ``--recompute`` lets a cell whose runs come from
+other code be computed again from scratch: its ``run_*.mcap``, ``*.part`` and
+``cell.json`` are deleted before the sweep starts (cells of this code resume as usual).
+
+It then hands the command line to the ``hydra.main`` task, which runs one
 cell per resolved config with :func:`pipeline.runner.run_cell` in the cell's Hydra output
 directory. The executor and the progress display live in one :class:`pipeline.runner.Session`
 shared by the cells of the invocation.
@@ -23,6 +35,7 @@ import os
 import signal
 import sys
 import threading
+from pathlib import Path
 
 from omegaconf import DictConfig
 
@@ -31,6 +44,9 @@ EXIT_OK, EXIT_ERROR, EXIT_USAGE, EXIT_FAILED_RUNS, EXIT_INTERRUPTED = 0, 1, 2, 3
 #: Hydra flags that print something and run no job: no precheck for them.
 _INFO_FLAGS = {"--help", "-h", "--hydra-help", "--info", "-i", "--cfg", "-c", "--version",
                "--shell-completion", "-sc", "--resolve", "-p", "--package"}
+
+#: aoa-run's own flags, taken off the command line before Hydra sees it.
+DRY_RUN_FLAG, RECOMPUTE_FLAG = "--dry-run", "--recompute"
 
 #: The session of the current ``aoa-run`` process; None when the task runs elsewhere
 #: (e.g. a Slurm job started by the submitit launcher).
@@ -81,24 +97,35 @@ def main(argv: list[str] | None = None) -> int:
 
     import hydra
 
+    from pipeline.cell import CellConflict, discard_cell
     from pipeline.execution import FAULT_ENV, check_runner, parse_faults
-    from pipeline.precheck import precheck
+    from pipeline.precheck import precheck_cells
     from pipeline.runner import Session
     from pipeline.schema import ConfigError, conf_dir, register_configs
 
     argv = list(sys.argv[1:] if argv is None else argv)
+    dry_run, recompute = DRY_RUN_FLAG in argv, RECOMPUTE_FLAG in argv
+    argv = [a for a in argv if a not in (DRY_RUN_FLAG, RECOMPUTE_FLAG)]
     cells = None
     if not any(a.split("=", 1)[0] in _INFO_FLAGS for a in argv):
         try:
-            cells = precheck(argv)
+            checked = precheck_cells(argv)
+            cells = [c.config for c in checked]
             for cell in cells:
                 check_runner(cell["runner"])
             parse_faults(os.environ.get(FAULT_ENV))
-        except ValueError as exc:  # ConfigError is a ValueError
+            if dry_run:
+                return _dry_run(checked, recompute)
+            stale = _check_directories(checked, recompute)
+        except (ValueError, CellConflict) as exc:  # ConfigError is a ValueError
             if os.environ.get("HYDRA_FULL_ERROR") == "1":
                 raise
             _error(str(exc))
             return EXIT_USAGE
+        for directory in stale:
+            removed = discard_cell(Path(directory))
+            print(f"aoa-run: --recompute: {directory}: removed {len(removed)} files of "
+                  "other code; computing it from scratch", flush=True)
         if not any(a.startswith("hydra.output_subdir=") for a in argv):
             # Hydra would write <cell>/.hydra/*.yaml before the task can refuse a directory
             # that holds another config's runs; cell.json records the config and overrides.
@@ -140,6 +167,53 @@ def main(argv: list[str] | None = None) -> int:
         _error("interrupted; run the same command again to resume")
         return EXIT_INTERRUPTED
     return EXIT_FAILED_RUNS if session.failed else EXIT_OK
+
+
+def _check_directories(checked, recompute: bool) -> list[str]:
+    """Check every cell directory (:func:`pipeline.cell.check_cell`, reads only) before
+    anything runs; return the directories ``--recompute`` is to discard (runs of other
+    code). Raises :class:`pipeline.cell.CellConflict` for the first refused cell."""
+    from pipeline.build import config_hash
+    from pipeline.cell import CodeChanged, check_cell
+    from pipeline.provenance import code_hash
+
+    stale = []
+    for cell in checked:
+        try:
+            check_cell(Path(cell.directory), config_hash(cell.config), code_hash())
+        except CodeChanged:
+            if not recompute:
+                raise
+            stale.append(cell.directory)
+    return stale
+
+
+def _dry_run(checked, recompute: bool) -> int:
+    """``aoa-run --dry-run``: per cell its directory, config hash and runs kept / to
+    compute (as :func:`pipeline.cell.plan_cell` decides on resume), then a total; reads
+    only. Raises :class:`pipeline.cell.CellConflict` for a cell the run would refuse."""
+    from pipeline.build import config_hash
+    from pipeline.cell import CodeChanged, plan_cell
+    from pipeline.provenance import code_hash
+
+    total_kept = total_todo = 0
+    for cell in checked:
+        chash, runs, note = config_hash(cell.config), int(cell.config["runs"]), ""
+        try:
+            plan = plan_cell(Path(cell.directory), chash, runs, seed=int(cell.config["seed"]),
+                             code_hash=code_hash(), dry_run=True)
+            kept = sum(1 for r in plan.keep if r < runs)
+        except CodeChanged:
+            if not recompute:
+                raise
+            kept, note = 0, " (runs of other code: recomputed from scratch)"
+        total_kept += kept
+        total_todo += runs - kept
+        print(f"{cell.directory}: config {chash[:12]}, {kept} kept, {runs - kept} to compute"
+              f"{note}")
+    print(f"aoa-run: dry run: {len(checked)} cells, {total_kept} runs kept, {total_todo} to "
+          "compute; nothing written", flush=True)
+    return EXIT_OK
 
 
 def _install_sigint(handler):

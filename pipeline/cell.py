@@ -6,9 +6,13 @@ which records the config, its hash, the software versions and the status of ever
 (:func:`new_record`, :func:`run_status`).
 
 Resume (:func:`plan_cell`): a directory whose ``cell.json`` carries another ``config_hash``
-is refused (:class:`CellConflict`); stale ``*.part`` files are removed; a run is kept when
-its final file exists, ``cell.json`` says ``ok`` and the file reads back without damage;
-every other run index below ``runs`` is (re)computed.
+is refused (:class:`CellConflict`), and so is one whose ``cell.json`` records another code
+version (``code.code_hash``, :mod:`pipeline.provenance`; :class:`CodeChanged`) — unless
+it is discarded first (:func:`discard_cell`, ``aoa-run --recompute``). Stale ``*.part``
+files are removed; a run is kept when its final file ``run_NNNN.mcap`` exists and reads
+back intact as an ``ok`` run of this cell's config hash, code hash, seed and run index —
+recorded in ``cell.json`` or not (a run whose file was renamed just before a kill is not
+computed again); every other run index below ``runs`` is (re)computed.
 """
 from __future__ import annotations
 
@@ -16,13 +20,13 @@ import datetime as _dt
 import json
 import platform
 import re
-import subprocess
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 from pipeline.atomic import atomic_write
 from pipeline.log_format import run_file_name
+from pipeline.provenance import code_version, short
 
 CELL_FORMAT = "aoa_ipp.cell/1"
 CELL_FILE = "cell.json"
@@ -32,6 +36,11 @@ VERSION_PACKAGES = ("numpy", "scipy", "hydra-core", "mcap", "rerun-sdk", "aoa-ip
 
 class CellConflict(Exception):
     """A cell directory that holds runs of another resolved config (never mixed)."""
+
+
+class CodeChanged(CellConflict):
+    """A cell directory whose runs were computed by other code than the running one
+    (``aoa-run --recompute`` computes it again from scratch)."""
 
 
 def timestamp() -> str:
@@ -59,24 +68,6 @@ def versions() -> dict[str, str | None]:
     return out
 
 
-def git_commit() -> str | None:
-    """HEAD commit of the checkout this module runs from, or None (no git, not a checkout —
-    e.g. an installed wheel, even one inside some other repository)."""
-    here = Path(__file__).resolve()
-    try:
-        res = subprocess.run(["git", "rev-parse", "--show-toplevel", "HEAD"], cwd=here.parent,
-                             capture_output=True, text=True, timeout=10)
-    except (OSError, subprocess.SubprocessError):
-        return None
-    lines = res.stdout.split("\n")
-    if res.returncode != 0 or len(lines) < 2:
-        return None
-    top, sha = Path(lines[0].strip()), lines[1].strip()
-    if (top / "pipeline" / here.name).resolve() != here:
-        return None
-    return sha if re.fullmatch(r"[0-9a-f]{40}", sha) else None
-
-
 def run_status(status: str, run: int, error: str | None = None) -> dict:
     """One run's entry of ``cell.json``'s ``runs_status``: ``{"status", "file", "error"}``."""
     return {"status": status, "file": run_file_name(run) if status == "ok" else None,
@@ -93,7 +84,7 @@ def new_record(config: dict, config_hash: str, runs: int, previous: dict | None)
         "seed": int(config["seed"]),
         "runs": max(int(runs), int((previous or {}).get("runs", 0))),
         "versions": versions(),
-        "git_commit": git_commit(),
+        "code": code_version(),
         "started": (previous or {}).get("started") or started,
         "finished": None,
         "runs_status": {},
@@ -129,8 +120,9 @@ def read_cell_json(cell_dir: Path) -> dict | None:
     return data
 
 
-def _run_file_ok(path: Path, run: int, config_hash: str) -> bool:
-    """True for an intact, complete ``ok`` log of run ``run`` of the config ``config_hash``."""
+def _run_file_ok(path: Path, run: int, config_hash: str, code_hash: str, seed: int) -> bool:
+    """True for an intact, complete ``ok`` log of run ``run`` of the config ``config_hash``,
+    computed by the code ``code_hash`` with the base seed ``seed``."""
     from pipeline.build import config_hash as _hash
     from pipeline.log_reader import LogError, read_run
 
@@ -139,31 +131,71 @@ def _run_file_ok(path: Path, run: int, config_hash: str) -> bool:
     except (LogError, OSError):
         return False
     return (log.damage is None and log.status == "ok" and log.run_index == run
+            and log.seed == seed and (log.code or {}).get("code_hash") == code_hash
             and _hash(log.config) == config_hash)
 
 
-def plan_cell(cell_dir: Path, config_hash: str, runs: int) -> CellPlan:
-    """Decide what to keep and what to compute in ``cell_dir`` (see module docstring).
+def check_cell(cell_dir: Path, config_hash: str, code_hash: str) -> dict | None:
+    """The cell's previous ``cell.json`` (None for a new cell) if this config and code may
+    resume it; reads only.
 
     Raises :class:`CellConflict` if the directory holds another config's cell.json, or run
-    files without a cell.json (their origin is unknown).
+    files without a cell.json (their origin is unknown); :class:`CodeChanged` if the
+    cell.json records another code version (or none: written before versions were) and
+    run files are there (a cell without runs has nothing to mix).
     """
     cell_dir = Path(cell_dir)
     previous = read_cell_json(cell_dir)
-    run_files = sorted(p.name for p in cell_dir.glob("run_*.mcap") if RUN_FILE_RE.match(p.name))
-    if previous is None and run_files:
-        raise CellConflict(f"{cell_dir}: holds {len(run_files)} run files but no {CELL_FILE}; "
-                           "refusing to mix runs of unknown origin (use another out=)")
-    if previous is not None and previous.get("config_hash") != config_hash:
+    if previous is None:
+        if any(RUN_FILE_RE.match(p.name) for p in cell_dir.glob("run_*.mcap")):
+            n = sum(1 for p in cell_dir.glob("run_*.mcap") if RUN_FILE_RE.match(p.name))
+            raise CellConflict(f"{cell_dir}: holds {n} run files but no {CELL_FILE}; "
+                               "refusing to mix runs of unknown origin (use another out=)")
+        return None
+    if previous.get("config_hash") != config_hash:
         raise CellConflict(
             f"{cell_dir}: holds runs of a different configuration (config_hash "
             f"{str(previous.get('config_hash'))[:12]} != {config_hash[:12]}); "
             "refusing to mix them (use another out= or remove that directory)")
+    recorded = previous.get("code") if isinstance(previous.get("code"), dict) else None
+    has_runs = any(RUN_FILE_RE.match(p.name) for p in cell_dir.glob("run_*.mcap"))
+    if has_runs and (recorded or {}).get("code_hash") != code_hash:
+        raise CodeChanged(
+            f"{cell_dir}: computed by {short(recorded)}, this is {short(code_version())}; "
+            "refusing to mix versions of the science (aoa-run --recompute ... computes "
+            "it again from scratch)")
+    return previous
 
+
+def discard_cell(cell_dir: Path) -> list[str]:
+    """Delete what the runner wrote in ``cell_dir`` — ``run_*.mcap``, ``*.part`` and
+    ``cell.json`` — so the cell is computed from scratch; returns the names removed.
+    Other files (an analysis's ``metrics.json``, figures) are left."""
+    removed = []
+    cell_dir = Path(cell_dir)
+    if not cell_dir.is_dir():
+        return removed
+    for p in sorted(cell_dir.iterdir()):
+        if RUN_FILE_RE.match(p.name) or p.name.endswith(".part") or p.name == CELL_FILE:
+            p.unlink()
+            removed.append(p.name)
+    return removed
+
+
+def plan_cell(cell_dir: Path, config_hash: str, runs: int, *, seed: int, code_hash: str,
+              dry_run: bool = False) -> CellPlan:
+    """Decide what to keep and what to compute in ``cell_dir`` (see module docstring).
+
+    Raises what :func:`check_cell` raises. ``dry_run``: remove nothing (stale ``*.part``
+    files stay; :attr:`CellPlan.removed_parts` lists them).
+    """
+    cell_dir = Path(cell_dir)
+    previous = check_cell(cell_dir, config_hash, code_hash)
     removed = []
     for part in cell_dir.glob("*.part"):
         try:
-            part.unlink()
+            if not dry_run:
+                part.unlink()
             removed.append(part.name)
         except FileNotFoundError:
             pass
@@ -172,9 +204,8 @@ def plan_cell(cell_dir: Path, config_hash: str, runs: int) -> CellPlan:
     keep: dict[int, dict] = {}
     todo: list[int] = []
     for r in range(int(runs)):
-        st = old_status.get(str(r)) or {}
         path = cell_dir / run_file_name(r)
-        if st.get("status") == "ok" and path.exists() and _run_file_ok(path, r, config_hash):
+        if path.exists() and _run_file_ok(path, r, config_hash, code_hash, seed):
             keep[r] = run_status("ok", r)
         else:
             todo.append(r)

@@ -21,8 +21,10 @@ marked failed.
 Testing hook: the environment variable ``AOA_IPP_INJECT_FAULT`` (read by the worker) is a
 comma-separated list of ``raise@<run>`` (the simulation of that run raises
 ``RuntimeError``), ``exit@<run>`` (the worker process that simulates that run calls
-``os._exit(1)`` before simulating its batch) and ``hang@<run>`` (that worker sleeps until
-it is killed — lets a test kill ``aoa-run`` at a known point). Example:
+``os._exit(1)`` before simulating its batch), ``hang@<run>`` (that worker sleeps until
+it is killed — lets a test kill ``aoa-run`` at a known point) and ``hangafter@<run>`` (the
+worker sleeps once it has written that run's file: the batch's earlier files are final but
+not yet recorded in ``cell.json``). Example:
 ``AOA_IPP_INJECT_FAULT=raise@3,exit@5``. Never set it outside tests.
 """
 from __future__ import annotations
@@ -74,14 +76,15 @@ def parse_faults(spec: str | None) -> dict[int, str]:
 
     A testing hook only. ``raise@i``: simulating run i raises RuntimeError; ``exit@i``: the
     worker that simulates run i's batch calls ``os._exit(1)``; ``hang@i``: that worker
-    sleeps until killed. Raises ValueError on syntax.
+    sleeps until killed; ``hangafter@i``: the worker sleeps once run i's file is written.
+    Raises ValueError on syntax.
     """
     faults: dict[int, str] = {}
     for item in (spec or "").split(","):
         item = item.strip()
         if not item:
             continue
-        m = re.fullmatch(r"(raise|exit|hang)@(\d+)", item)
+        m = re.fullmatch(r"(raise|exit|hang|hangafter)@(\d+)", item)
         if not m:
             raise ValueError(f"{FAULT_ENV}: expected items like raise@3, exit@5 or hang@7 "
                              f"(got {item!r})")
@@ -118,14 +121,17 @@ def _simulate_batch(scenario, planner, ukf, seed: int, runs: list[int], faults: 
     return simulate(scenario, planner, ukf, seed=seed, runs=runs)
 
 
-def run_batch(config: dict, cell_dir: str, runs: list[int]) -> list[tuple[int, dict]]:
+def run_batch(config: dict, cell_dir: str, runs: list[int], code_hash: str | None = None
+              ) -> list[tuple[int, dict]]:
     """Worker function: simulate ``runs`` in one batch and write one MCAP file per run.
 
     Runs in a worker process (local pool or Dask worker; the cell directory must be on a
     file system the worker sees). Returns ``[(run, status), ...]`` with status
     ``{"status": "ok"|"failed", "file", "error"}``. A simulation that raises for the batch
     is retried run by run, so only the runs that raise on their own are marked failed (the
-    per-run seed streams make a run's result the same alone or in a batch).
+    per-run seed streams make a run's result the same alone or in a batch). ``code_hash``:
+    the cell's code version; a worker that imports other code (a Dask worker with another
+    install) simulates nothing and marks the batch failed.
     """
     from pipeline.build import build_estimator, build_planner, build_scenario
     from pipeline.log_writer import write_run
@@ -137,6 +143,14 @@ def run_batch(config: dict, cell_dir: str, runs: list[int]) -> list[tuple[int, d
     if any(faults.get(r) == "hang" for r in runs):
         while True:  # testing hook: stuck until killed
             time.sleep(3600)
+
+    from pipeline.provenance import code_version, short
+
+    here = code_version()
+    if code_hash is not None and here["code_hash"] != code_hash:
+        msg = (f"worker runs {short(here)}, the cell {code_hash[:12]}: install the same "
+               "aoa_ipp on every worker")
+        return [(r, run_status("failed", r, msg)) for r in runs]
 
     cell = Path(cell_dir)
     seed = int(config["seed"])
@@ -176,7 +190,7 @@ def run_batch(config: dict, cell_dir: str, runs: list[int]) -> list[tuple[int, d
                 write_run(cell / run_file_name(r), traj.run(j), config=config, seed=seed,
                           run_index=r, model=scenario.model, ukf=ukf,
                           status="ok" if err_j is None else "failed", error=err_j,
-                          failed_step=failed_step)
+                          failed_step=failed_step, code=here)
             except Exception as exc:  # noqa: BLE001
                 msg = "writing the log failed: " + _one_line(exc)
                 out.append((r, run_status("failed", r, msg)))
@@ -188,6 +202,8 @@ def run_batch(config: dict, cell_dir: str, runs: list[int]) -> list[tuple[int, d
             st["simulate_s"] = sim_share
             st["write_s"] = time.perf_counter() - t_write
             out.append((r, st))
+            while faults.get(r) == "hangafter":  # testing hook: stuck after the rename
+                time.sleep(3600)
     return out
 
 
@@ -296,7 +312,7 @@ def executor_key(runner: dict) -> tuple:
 
 
 def execute(handle: ExecutorHandle, config: dict, cell: Path, todo: list[list[int]],
-            progress: Progress):
+            progress: Progress, code_hash: str | None = None):
     """Yield ``{run: status}`` per finished batch, surviving dead workers.
 
     Normal mode keeps ``handle.in_flight`` batches submitted. When the pool breaks, every
@@ -311,7 +327,7 @@ def execute(handle: ExecutorHandle, config: dict, cell: Path, todo: list[list[in
 
     def submit(batch: list[int], isolated: bool) -> bool:
         try:
-            fut = handle.executor.submit(run_batch, config, cell_s, batch)
+            fut = handle.executor.submit(run_batch, config, cell_s, batch, code_hash)
         except cf.BrokenExecutor:
             # the pool died since the last wait: this batch never ran; the futures in
             # flight report the break below

@@ -6,7 +6,8 @@ One run is one MCAP file ``run_NNNN.mcap`` (public description in ``docs/LOG_FOR
   initial state) holding the fields of :data:`aoa_ipp.trajectory.STEP_FIELDS` at step k;
 - topics ``/aoa/truth_pose``, ``/aoa/estimate_pose`` (``foxglove.PoseInFrame``) and
   ``/aoa/beacons`` (``foxglove.PosesInFrame``), frame ``"map"``, for Foxglove and Rerun;
-- a metadata record ``aoa_ipp.run`` (config, seed, run index, model parameters, status).
+- a metadata record ``aoa_ipp.run`` (config, seed, run index, model parameters, status,
+  code version).
 
 The ``aoa_ipp.Step`` type is built at run time from a ``FileDescriptorProto`` derived from
 the field declaration (no protoc step); so are the ``.proto`` text and the field table of
@@ -37,9 +38,10 @@ FRAME_ID = "map"
 STEP_MESSAGE = "aoa_ipp.Step"
 STEP_PROTO_FILE = "aoa_ipp/step.proto"
 
-#: Keys of the ``aoa_ipp.run`` metadata record (all values are strings).
+#: Keys of the ``aoa_ipp.run`` metadata record (all values are strings). ``code`` (the
+#: :func:`pipeline.provenance.code_version` as JSON) is absent from logs written before it.
 METADATA_KEYS = ("format", "config", "seed", "run_index", "model", "status", "error",
-                 "n_steps", "failed_step")
+                 "n_steps", "failed_step", "code")
 #: Keys of the ``model`` JSON object: ModelParams then UKFParams.
 MODEL_KEYS = ("V", "T", "q", "sigma2", "sigma2_min", "omega_max", "d_min",
               "alpha", "beta", "kappa", "redraw")

@@ -54,6 +54,8 @@ class RunLog:
     error: str | None = None
     failed_step: int = -1
     metadata: dict[str, str] = field(default_factory=dict, repr=False)
+    #: the code version that wrote the run (``code`` metadata; None for an older log)
+    code: dict | None = None
 
 
 def _own_schema_data() -> bytes:
@@ -185,7 +187,11 @@ def read_run(path, fields: Iterable[StepField] = STEP_FIELDS) -> RunLog:
     if n == 0:
         fail(f"no step recoverable ({damage or 'no /aoa/step messages'})")
     error = meta.get("error") or None
-    return RunLog(path=path, run_index=run_index, seed=seed, config=config, model=model,
+    try:
+        code = json.loads(meta["code"]) if "code" in meta else None
+    except ValueError:
+        code = None
+    return RunLog(code=code if isinstance(code, dict) else None, path=path, run_index=run_index, seed=seed, config=config, model=model,
                   arrays=arrays, n_steps=n, expected_steps=expected, damage=damage,
                   status=status, error=error, failed_step=_int(meta.get("failed_step"), -1),
                   metadata=dict(meta))

@@ -83,13 +83,15 @@ def _yaw_quaternion(yaw: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 def write_run(path, arrays: Mapping[str, Any], *, config: Mapping, seed: int, run_index: int,
               model, ukf, status: str = "ok", error: str | None = None,
               failed_step: int = -1, extras: bool = True,
-              fields: Iterable[StepField] = STEP_FIELDS) -> Path:
+              fields: Iterable[StepField] = STEP_FIELDS, code: Mapping | None = None) -> Path:
     """Write one run's log to ``path`` (``run_NNNN.mcap``) atomically; return the path.
 
     ``arrays`` is :meth:`Trajectory.run` of the run: ``t`` (K+1,) and one array per run
     field of ``fields``, shaped as declared (truth (K+1, 3), bearings (K+1, B), ...).
     ``model`` is a ModelParams and ``ukf`` a UKFParams (any objects with their
-    attributes). ``status``/``error``/``failed_step`` record how the run ended.
+    attributes). ``status``/``error``/``failed_step`` record how the run ended. ``code`` is
+    the code version that computed the run (:func:`pipeline.provenance.code_version`, the
+    default).
     ``extras=False`` leaves out the Foxglove topics.
 
     The file is written as ``<name>.mcap.part``, flushed, fsynced and renamed over
@@ -102,6 +104,8 @@ def write_run(path, arrays: Mapping[str, Any], *, config: Mapping, seed: int, ru
     path = Path(path)
     if path.suffix != ".mcap":
         raise ValueError(f"write_run: {path} must end in .mcap")
+    from pipeline.provenance import code_version
+
     fields = tuple(fields)
     a = _checked_arrays(arrays, fields)
     n = a["t"].shape[0]
@@ -115,6 +119,7 @@ def write_run(path, arrays: Mapping[str, Any], *, config: Mapping, seed: int, ru
         "error": "" if error is None else str(error),
         "n_steps": str(n),
         "failed_step": str(int(failed_step)),
+        "code": json.dumps(dict(code_version() if code is None else code), sort_keys=True),
     }
     times = [_time_ns(t) for t in a["t"].tolist()]
 

@@ -13,6 +13,7 @@ import argparse
 import copy
 import os
 import re
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Mapping, Optional
 
@@ -177,7 +178,46 @@ class _Composer:
                                          run_mode=run_mode, with_log_configuration=False, **kw)
 
 
+@dataclass(frozen=True)
+class CheckedCell:
+    """One cell of a prechecked command line: its resolved ``config``, its output
+    ``directory`` (as Hydra will name it, relative to the working directory unless ``out``
+    is absolute) and its ``overrides``."""
+
+    config: dict
+    directory: str
+    overrides: tuple[str, ...]
+
+
 def precheck(argv: list[str]) -> list[dict]:
+    """The resolved config of every cell of ``argv`` (:func:`precheck_cells`)."""
+    return [cell.config for cell in precheck_cells(argv)]
+
+
+def _set_job(cfg: DictConfig, parsed_cell: list) -> None:
+    """Make ``cfg`` the current Hydra config, its ``hydra.job.override_dirname`` that of
+    the cell's task overrides (as Hydra's config loader sets it for the job)."""
+    from hydra._internal.config_loader_impl import get_overrides_dirname
+    from hydra.core.hydra_config import HydraConfig
+    from omegaconf import open_dict
+
+    od = cfg.hydra.job.config.override_dirname
+    with open_dict(cfg.hydra):
+        cfg.hydra.job.override_dirname = get_overrides_dirname(
+            overrides=[o for o in parsed_cell if not o.is_hydra_override()],
+            kv_sep=od.kv_sep, item_sep=od.item_sep, exclude_keys=list(od.exclude_keys))
+    HydraConfig.instance().set_config(cfg)
+
+
+def _cell_directory(cfg: DictConfig, multirun: bool) -> str:
+    """The job's output directory, as Hydra derives it: ``hydra.run.dir``, or
+    ``hydra.sweep.dir/hydra.sweep.subdir`` (after :func:`_set_job`)."""
+    if not multirun:
+        return str(cfg.hydra.run.dir)
+    return os.path.join(str(cfg.hydra.sweep.dir), str(cfg.hydra.sweep.subdir))
+
+
+def precheck_cells(argv: list[str]) -> list[CheckedCell]:
     """Validate an ``aoa-run`` command line before anything runs or is written.
 
     ``argv`` is what follows the program name: Hydra flags (``-m/--multirun``,
@@ -189,8 +229,8 @@ def precheck(argv: list[str]) -> list[dict]:
     ``sweep_string_iterator`` (so ranges and ``choice(...)`` work) — and each cell is
     composed with its overrides and :func:`resolve`-d.
 
-    Returns the resolved config of every cell, in Hydra's job order (one for a single
-    run). Raises :class:`ConfigError` for the first bad cell, naming the key; its
+    Returns every cell (:class:`CheckedCell`: resolved config, directory, overrides), in
+    Hydra's job order (one for a single run). Raises :class:`ConfigError` for the first bad cell, naming the key; its
     ``overrides`` attribute lists that cell's overrides.
     """
     from hydra._internal.config_loader_impl import ConfigLoaderImpl
@@ -286,9 +326,10 @@ def precheck(argv: list[str]) -> list[dict]:
                 what = "a () factory" if code_key.endswith("()") else "_target_"
                 raise ConfigError(code_key, f"{what} is not allowed (configs are never "
                                   "instantiated; Hydra would import and call it)", cell)
-            HydraConfig.instance().set_config(cfg)
+            _set_job(cfg, parsed_cell)
             try:
-                results.append(resolve(cfg))
+                config = resolve(cfg)
+                results.append(CheckedCell(config, _cell_directory(cfg, multirun), tuple(cell)))
             except ConfigError as err:
                 raise ConfigError(err.key, err.rule, cell) from None
         return results

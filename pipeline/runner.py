@@ -26,6 +26,7 @@ from pipeline.cell import (CELL_FILE, new_record, plan_cell, run_status, timesta
 from pipeline.execution import (FAULT_ENV, ExecutorHandle, batches, check_runner, execute,
                                 executor_key, parse_faults)
 from pipeline.progress import Progress
+from pipeline.provenance import code_hash
 
 
 @dataclass
@@ -102,7 +103,7 @@ def run_cell(config: dict, cell_dir: str | os.PathLike, *, session: Session | No
     ``config`` is the plain dict of :func:`pipeline.schema.resolve` (keys scenario, planner,
     estimator, runner, runs, seed, ...); ``overrides`` (the Hydra task overrides, if any) are
     recorded in cell.json. Raises :class:`pipeline.cell.CellConflict` for a directory of another
-    config, ValueError for a bad runner setting or fault spec,
+    config (:class:`pipeline.cell.CodeChanged`: of other code), ValueError for a bad runner setting or fault spec,
     :class:`pipeline.execution.RunnerError` when the
     executor cannot start — all before any file is written; never raises for a failed run
     (it is recorded). Prints the cell summary line to stdout at the end.
@@ -118,9 +119,10 @@ def run_cell(config: dict, cell_dir: str | os.PathLike, *, session: Session | No
     check_runner(runner)
     parse_faults(os.environ.get(FAULT_ENV))  # fail early on a malformed testing hook
     chash = _hash(config)
+    code = code_hash()
 
     cell.mkdir(parents=True, exist_ok=True)
-    plan = plan_cell(cell, chash, runs)
+    plan = plan_cell(cell, chash, runs, seed=int(config["seed"]), code_hash=code)
     handle = session.executor(runner) if plan.todo else None
     record = new_record(config, chash, runs, plan.previous)
     if overrides is not None:
@@ -147,7 +149,8 @@ def run_cell(config: dict, cell_dir: str | os.PathLike, *, session: Session | No
     try:
         if plan.todo:
             batch_size = int(runner.get("batch_size") or 10)
-            for res in execute(handle, config, cell, batches(plan.todo, batch_size), progress):
+            for res in execute(handle, config, cell, batches(plan.todo, batch_size), progress,
+                               code_hash=code):
                 status.update(res)
                 sess_rec["computed"] += len(res)
                 save()
