@@ -298,6 +298,8 @@ def main(argv=None) -> int:
             continue
         results.append((rel, m, None))
         print(f"[{i}/{n}] {rel}: {_brief(m)}", file=sys.stderr)
+        if cell.mixed_code:
+            print(f"    {cell.mixed_code}", file=sys.stderr)
         for p in cell.problems:
             print(f"    skipped {p}", file=sys.stderr)
 

@@ -58,7 +58,9 @@ class Cell:
     t (K+1,); arrays: name -> (N, K+1, ...), one per run field of the declaration that every
     stacked run holds (:data:`aoa_ipp.trajectory.STEP_FIELDS`); model: the first stacked run's
     model metadata; problems: files not stacked; runs_expected: runs the cell was asked for;
-    failed_runs: {run index: message} of runs the pipeline recorded as failed.
+    failed_runs: {run index: message} of runs the pipeline recorded as failed;
+    code_versions: {code hash (None: not recorded): stacked run indices} — more than one
+    entry means the runs come from different versions of the code.
     """
 
     path: Path
@@ -72,6 +74,7 @@ class Cell:
     problems: list = field(default_factory=list)
     runs_expected: int | None = None
     failed_runs: dict = field(default_factory=dict)
+    code_versions: dict = field(default_factory=dict)
 
     @property
     def n_runs(self) -> int:
@@ -86,11 +89,23 @@ class Cell:
     def name(self) -> str:
         return self.path.name
 
+    @property
+    def mixed_code(self) -> str | None:
+        """``runs from 2 code versions: 1a2b3c4d5e6f (runs 0-3), ...`` when the stacked runs
+        were computed by more than one version of the code, else None."""
+        if len(self.code_versions) < 2:
+            return None
+        parts = [f"{'unrecorded' if h is None else h[:12]} (runs {_runs_text(rs)})"
+                 for h, rs in sorted(self.code_versions.items(), key=lambda kv: kv[1])]
+        return f"runs from {len(self.code_versions)} code versions: " + ", ".join(parts)
+
     def report(self) -> str:
         """Human-readable account of what was loaded and what was left out."""
         exp = "?" if self.runs_expected is None else str(self.runs_expected)
         lines = [f"{self.path}: {self.n_runs} of {exp} runs stacked "
                  f"({self.n_steps} steps each); every metric rests on {self.n_runs} runs"]
+        if self.mixed_code:
+            lines.append(f"  {self.mixed_code}")
         for p in self.problems:
             lines.append(f"  skipped {p}")
         covered = {p.file for p in self.problems}
@@ -98,6 +113,18 @@ class Cell:
             if f"run_{i:04d}.mcap" not in covered:
                 lines.append(f"  run {i} failed in the pipeline: {msg}")
         return "\n".join(lines)
+
+
+def _runs_text(runs: list[int]) -> str:
+    """``0-3, 7`` for the run indices [0, 1, 2, 3, 7]."""
+    spans, start = [], None
+    for i, r in enumerate(runs):
+        if start is None:
+            start = r
+        if i + 1 == len(runs) or runs[i + 1] != r + 1:
+            spans.append(str(start) if start == r else f"{start}-{r}")
+            start = None
+    return ", ".join(spans)
 
 
 def is_cell_dir(path) -> bool:
@@ -272,7 +299,11 @@ def load_cell(path, fields: Iterable[StepField] = STEP_FIELDS) -> Cell:
         if all(name in l.arrays for l in complete):
             arrays[name] = np.stack([np.asarray(l.arrays[name]) for l in complete])
     t = np.asarray(complete[0].arrays["t"], dtype=float)
-    return Cell(path=path, config=config, meta=meta,
+    code_versions: dict = {}
+    for log in complete:
+        code_versions.setdefault((log.code or {}).get("code_hash"), []).append(
+            int(log.run_index))
+    return Cell(code_versions=code_versions, path=path, config=config, meta=meta,
                 run_index=np.array([int(l.run_index) for l in complete]),
                 seeds=np.array([l.seed if l.seed is not None else -1 for l in complete]),
                 t=t, arrays=arrays, model=dict(complete[0].model or {}),

@@ -10,7 +10,6 @@ from __future__ import annotations
 import json
 import math
 import os
-import re
 import signal
 import subprocess
 import sys
@@ -28,6 +27,7 @@ from pipeline.cell import CELL_FORMAT
 from pipeline.execution import FAULT_ENV
 from pipeline.log_format import ARRAY_KEYS, METADATA_KEYS, Step, run_file_name
 from pipeline.log_reader import read_run, step_messages_equal
+from pipeline.provenance import code_version
 
 TINY = ["scenario.duration=20", "scenario.window_s=10", "planner.l=1"]  # LSLA is the default
 K1 = 21  # K + 1 logged steps for 20 s at T = 1 s
@@ -108,7 +108,7 @@ def test_multirun_sweep_writes_complete_cells(tmp_path):
         assert rec["versions"] == {"python": ".".join(map(str, sys.version_info[:3])),
                                    **{p: version(p) for p in ("numpy", "scipy", "hydra-core",
                                                               "mcap", "rerun-sdk", "aoa-ipp")}}
-        assert rec["git_commit"] is None or re.fullmatch(r"[0-9a-f]{40}", rec["git_commit"])
+        assert rec["code"] == code_version()
         assert rec["started"] <= rec["finished"]
         assert {r: {k: st[k] for k in ("status", "file", "error")}
                 for r, st in rec["runs_status"].items()} == {
@@ -123,7 +123,7 @@ def test_multirun_sweep_writes_complete_cells(tmp_path):
             assert set(METADATA_KEYS) <= set(log.metadata)
             assert (log.metadata["format"], log.status, log.damage) == ("aoa_ipp.run/1", "ok", None)
             assert (log.run_index, log.seed, log.config) == (r, 0, cfg)
-            assert config_hash(log.config) == rec["config_hash"]
+            assert config_hash(log.config) == rec["config_hash"] and log.code == rec["code"]
             a = log.arrays
             assert list(a) == list(ARRAY_KEYS)
             shapes = {"t": (K1,), "truth": (K1, 3), "estimate": (K1, 3),
@@ -232,18 +232,22 @@ def test_resume_after_sigkill_of_the_process_group(tmp_path):
     assert rec["finished"] is None
     ok_at_kill = sorted(int(r) for r, st in rec["runs_status"].items() if st["status"] == "ok")
     assert 3 <= len(ok_at_kill) < runs and 8 not in ok_at_kill
-    kept = {r: identity(killed / run_file_name(r)) for r in ok_at_kill}
+    # every file that reached its final name is kept, recorded in cell.json or not (a run
+    # written by the other worker after the last record, before the kill)
+    on_disk = sorted(r for r in range(runs) if (killed / run_file_name(r)).exists())
+    assert set(ok_at_kill) <= set(on_disk) and 8 not in on_disk
+    kept = {r: identity(killed / run_file_name(r)) for r in on_disk}
     # what a kill in the middle of a write leaves behind
     (killed / "run_0008.mcap.part").write_bytes(b"\x89MCAP0\r\n truncated")
 
     res = aoa_run(*args, f"out={killed}", cwd=tmp_path)
     assert res.returncode == 0, res.stderr
-    assert f"{runs}/{runs} runs ok, 0 failed ({len(ok_at_kill)} kept, " \
-           f"{runs - len(ok_at_kill)} computed)" in res.stdout
-    assert {r: identity(killed / run_file_name(r)) for r in ok_at_kill} == kept
+    assert f"{runs}/{runs} runs ok, 0 failed ({len(on_disk)} kept, " \
+           f"{runs - len(on_disk)} computed)" in res.stdout
+    assert {r: identity(killed / run_file_name(r)) for r in on_disk} == kept
     assert not list(killed.glob("*.part"))
     rec = record(killed)
-    assert [s["kept"] for s in rec["sessions"]] == [0, len(ok_at_kill)]
+    assert [s["kept"] for s in rec["sessions"]] == [0, len(on_disk)]
     assert rec["sessions"][0]["finished"] is None and rec["finished"] is not None
 
     ref = tmp_path / "uninterrupted"

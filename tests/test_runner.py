@@ -16,10 +16,13 @@ import pytest
 
 from aoa_ipp.simulate import simulate
 from pipeline.build import build_estimator, build_planner, build_scenario, config_hash
-from pipeline.cell import CELL_FORMAT, CellConflict, plan_cell, write_json_atomic
+from pipeline.cell import (CELL_FORMAT, CellConflict, CodeChanged, plan_cell,
+                           write_json_atomic)
 from pipeline.execution import FAULT_ENV, MP_START_METHOD, batches, check_runner, parse_faults
 from pipeline.log_format import TIMING_FIELDS, run_file_name
 from pipeline.log_reader import read_run, step_messages_equal
+from pipeline.log_writer import write_run
+from pipeline.provenance import code_hash, code_version
 from pipeline.progress import Progress
 from pipeline.runner import Session, run_cell
 from pipeline.schema import resolve
@@ -84,6 +87,7 @@ def test_parse_faults():
     assert parse_faults(None) == {}
     assert parse_faults("") == {}
     assert parse_faults("raise@3, exit@5,hang@12") == {3: "raise", 5: "exit", 12: "hang"}
+    assert parse_faults("hangafter@2") == {2: "hangafter"}
     for bad in ("raise3", "boom@1", "raise@-1", "exit@x"):
         with pytest.raises(ValueError, match=FAULT_ENV):
             parse_faults(bad)
@@ -120,13 +124,14 @@ def test_cell_holds_what_simulate_computes_and_a_complete_record(tmp_path, sessi
 
     rec = record(cell)
     assert set(rec) == {"format", "config", "config_hash", "seed", "runs", "versions",
-                        "git_commit", "started", "finished", "runs_status", "sessions", "timing",
+                        "code", "started", "finished", "runs_status", "sessions", "timing",
                         "overrides"}
     assert rec["format"] == CELL_FORMAT
     assert rec["config"] == cfg and rec["config_hash"] == config_hash(cfg)
     assert (rec["seed"], rec["runs"], rec["overrides"]) == (0, 5, ["runs=5"])
     assert set(rec["versions"]) == VERSION_KEYS and rec["versions"]["numpy"] == np.__version__
-    assert rec["git_commit"] is None or re.fullmatch(r"[0-9a-f]{40}", rec["git_commit"])
+    assert rec["code"] == code_version() and rec["code"]["code_hash"] == code_hash()
+    assert re.fullmatch(r"[0-9a-f]{64}", rec["code"]["code_hash"])
     assert rec["started"] <= rec["finished"]
     assert {r: core(st) for r, st in rec["runs_status"].items()} == {
         str(r): {"status": "ok", "file": run_file_name(r), "error": None} for r in range(5)}
@@ -140,7 +145,7 @@ def test_cell_holds_what_simulate_computes_and_a_complete_record(tmp_path, sessi
     for r in range(5):
         log = read_run(cell / run_file_name(r))
         assert (log.run_index, log.seed, log.status, log.damage) == (r, 0, "ok", None)
-        assert log.config == cfg
+        assert log.config == cfg and log.code == rec["code"]  # the worker's own version
         direct = simulate(scenario, planner, ukf, seed=0, runs=[r]).run(0)
         for key, value in direct.items():
             if key not in TIMING_FIELDS:
@@ -155,7 +160,8 @@ def test_resume_keeps_complete_runs_and_redoes_the_rest(tmp_path, session):
     before = {r: identity(cell / run_file_name(r)) for r in range(5)}
 
     # what an interrupted cell can look like: a damaged file, a file the record does not
-    # vouch for (killed between rename and record), a missing file, stale parts
+    # vouch for (killed between rename and record: intact, so kept), a missing file, stale
+    # parts, and a file of this run index, config and seed written by other code
     damaged = cell / run_file_name(1)
     damaged.write_bytes(damaged.read_bytes()[: damaged.stat().st_size // 2])
     rec = record(cell)
@@ -164,23 +170,32 @@ def test_resume_keeps_complete_runs_and_redoes_the_rest(tmp_path, session):
     (cell / run_file_name(3)).unlink()
     (cell / "run_0004.mcap.part").write_bytes(b"\x89MCAP0\r\n half a file")
     (cell / "cell.json.part").write_text("{")
+    other_code = dict(code_version(), code_hash="0" * 64)
+    log0 = originals[0]
+    write_run(cell / run_file_name(0), log0.arrays, config=cfg, seed=0, run_index=0,
+              model=build_scenario(cfg).model, ukf=build_estimator(cfg), code=other_code)
+    before[0] = identity(cell / run_file_name(0))
 
-    plan = plan_cell(cell, config_hash(cfg), 5)
-    assert sorted(plan.keep) == [0, 4] and plan.todo == [1, 2, 3]
+    plan = plan_cell(cell, config_hash(cfg), 5, seed=0, code_hash=code_hash())
+    assert sorted(plan.keep) == [2, 4] and plan.todo == [0, 1, 3]
     assert sorted(plan.removed_parts) == ["cell.json.part", "run_0004.mcap.part"]
+    # another seed or code hash vouches for none of them
+    assert plan_cell(cell, config_hash(cfg), 5, seed=1, code_hash=code_hash()).keep == {}
 
     result = run_cell(cfg, cell, session=session)
     assert (result.ok, result.kept, result.computed) == (5, 2, 3)
-    for r in (0, 4):
+    for r in (2, 4):
         assert identity(cell / run_file_name(r)) == before[r]  # not recomputed, not rewritten
-    for r in (1, 2):
+    for r in (0, 1):
         assert identity(cell / run_file_name(r))[0] != before[r][0]  # a new file
+    assert read_run(cell / run_file_name(0)).code == code_version()
     for r in range(5):
         assert step_messages_equal(read_run(cell / run_file_name(r)), originals[r])
     assert not list(cell.glob("*.part"))
     rec = record(cell)
     assert [(s["kept"], s["computed"], s["failed"]) for s in rec["sessions"]] == [(0, 5, 0),
                                                                                   (2, 3, 0)]
+    assert rec["code"] == code_version()
     assert all(s["status"] == "ok" for s in rec["runs_status"].values())
 
 
@@ -222,6 +237,27 @@ def test_a_directory_of_another_config_is_refused_untouched(tmp_path, session):
     (orphan / "cell.json").write_text("{not json")
     with pytest.raises(CellConflict, match="unreadable"):
         run_cell(make_config(tmp_path, runs=2), orphan, session=session)
+
+
+def test_a_cell_of_other_code_is_refused_untouched(tmp_path, session):
+    cfg = make_config(tmp_path, runs=3)
+    cell = tmp_path / "cell"
+    run_cell(make_config(tmp_path, runs=2), cell, session=session)
+    rec = record(cell)
+    rec["code"] = dict(rec["code"], code_hash="ab" * 32, git_commit=None)
+    write_json_atomic(cell / "cell.json", rec)
+    snapshot = {p.name: (identity(p), p.read_bytes()) for p in cell.iterdir()}
+    with pytest.raises(CodeChanged) as err:
+        run_cell(cfg, cell, session=session)
+    msg = str(err.value)
+    assert msg.startswith(f"{cell}: computed by code abababababab, this is code "
+                          f"{code_hash()[:12]}") and "--recompute" in msg
+    assert {p.name: (identity(p), p.read_bytes()) for p in cell.iterdir()} == snapshot
+    # a record of before code versions were recorded names no version: refused too
+    del rec["code"]
+    write_json_atomic(cell / "cell.json", rec)
+    with pytest.raises(CodeChanged, match="computed by unknown code"):
+        run_cell(cfg, cell, session=session)
 
 
 def test_filter_faults_are_recorded_with_their_logs(tmp_path, session):

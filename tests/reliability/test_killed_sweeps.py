@@ -13,6 +13,9 @@ Kill points and how deterministic they are:
   kill comes once every other run of the cell is recorded ``ok``, so the state at the kill
   is exactly known (run i in flight, nothing of it written);
 - *between runs*: one worker, ``hang@3``: runs 0-2 recorded, nothing else started;
+- *after files were renamed, before they were recorded*: ``hangafter@2`` stops the one
+  worker of a whole-cell batch once run 2's file has its final name (cell.json records
+  none of runs 0-2); the resume keeps those three and computes the rest;
 - *in the second cell of the sweep, killed twice*: a first kill in cell 1 (``hang@5``),
   a resume that is killed in cell 2 (``hang@2``), a final resume;
 - *while a file is being written or renamed*: no hook can stop a process between
@@ -32,7 +35,6 @@ import pytest
 
 from pipeline.execution import FAULT_ENV
 from pipeline.log_format import iter_run_files, run_file_name
-from pipeline.log_reader import read_run
 
 from ._util import (CELL_NAMES, RUNS, SWEEP, aoa_run, analyze, clean_env, identities,
                     identity, kill_group, metrics, metrics_core, ok_runs, read_record,
@@ -145,6 +147,26 @@ def test_killed_twice_the_second_time_in_the_second_cell(tmp_path, reference_swe
         assert_matches_reference(out, reference_sweep)
 
 
+def test_killed_after_files_renamed_but_not_recorded(tmp_path, reference_sweep, cases):
+    """The worker of a whole-cell batch stops after writing run 2 (``hangafter@2``): runs
+    0-2 have their final files, cell.json records none of them; only 3-5 are computed."""
+    with cases("SIGKILL with runs 0-2 renamed, none recorded (1 worker, batch 6)"):
+        out = tmp_path / "sweep"
+        cells = kill_when(out, ["runner.workers=1", f"runner.batch_size={RUNS}"],
+                          "hangafter@2", lambda c: (c[3] / run_file_name(2)).exists(),
+                          "run 2's file renamed")
+        assert ok_runs(cells[3]) == []
+        assert sorted(p.name for p in cells[3].glob("run_*")) == [run_file_name(r)
+                                                                 for r in range(3)]
+        before = identities(cells[3])
+        res = resume(out, "runner.workers=2", "runner.batch_size=2")
+        assert f"{RUNS}/{RUNS} runs ok, 0 failed (3 kept, 3 computed)" in res.stdout
+        after = identities(cells[3])
+        assert {k: after[k] for k in before} == before
+        assert sessions(cells[3]) == [(0, 0, 0), (3, 3, 0)]
+        assert_matches_reference(out, reference_sweep)
+
+
 def test_kill_inside_a_write_or_rename(tmp_path, reference_sweep, cases):
     """What a kill inside ``write_run`` / ``write_json_atomic`` leaves, on a real killed sweep."""
     _, ref_cells, ref_metrics = reference_sweep
@@ -179,13 +201,13 @@ def test_kill_inside_a_write_or_rename(tmp_path, reference_sweep, cases):
         assert code == 0 and "(4 run(s))" in err and ".part" not in err
 
         res = resume(out, "runner.workers=2", "runner.batch_size=1")
-        assert f"{RUNS}/{RUNS} runs ok, 0 failed (3 kept, 3 computed)" in res.stdout
+        assert f"{RUNS}/{RUNS} runs ok, 0 failed (4 kept, 2 computed)" in res.stdout
         now = identities(cell)
-        for r in (0, 1, 2):
+        # run 4 reached its final name before the kill and reads back intact with this
+        # cell's config, code, seed and run index: kept although cell.json says pending
+        for r in (0, 1, 2, 4):
             assert now[run_file_name(r)] == kept[run_file_name(r)]
-        # run 4 was on disk but not vouched for by cell.json: recomputed, a new file
-        assert now[run_file_name(4)][0] != kept[run_file_name(4)][0]
-        assert read_run(cell / run_file_name(4)).damage is None
+        assert sessions(cell) == [(0, 3, 0), (4, 2, 0)]
         assert_matches_reference(out, reference_sweep)
 
 
