@@ -146,10 +146,10 @@ def check_cell(cell_dir: Path, config_hash: str, code_hash: str) -> dict | None:
     """
     cell_dir = Path(cell_dir)
     previous = read_cell_json(cell_dir)
+    n_runs = sum(1 for p in cell_dir.glob("run_*.mcap") if RUN_FILE_RE.match(p.name))
     if previous is None:
-        if any(RUN_FILE_RE.match(p.name) for p in cell_dir.glob("run_*.mcap")):
-            n = sum(1 for p in cell_dir.glob("run_*.mcap") if RUN_FILE_RE.match(p.name))
-            raise CellConflict(f"{cell_dir}: holds {n} run files but no {CELL_FILE}; "
+        if n_runs:
+            raise CellConflict(f"{cell_dir}: holds {n_runs} run files but no {CELL_FILE}; "
                                "refusing to mix runs of unknown origin (use another out=)")
         return None
     if previous.get("config_hash") != config_hash:
@@ -158,8 +158,7 @@ def check_cell(cell_dir: Path, config_hash: str, code_hash: str) -> dict | None:
             f"{str(previous.get('config_hash'))[:12]} != {config_hash[:12]}); "
             "refusing to mix them (use another out= or remove that directory)")
     recorded = previous.get("code") if isinstance(previous.get("code"), dict) else None
-    has_runs = any(RUN_FILE_RE.match(p.name) for p in cell_dir.glob("run_*.mcap"))
-    if has_runs and (recorded or {}).get("code_hash") != code_hash:
+    if n_runs and (recorded or {}).get("code_hash") != code_hash:
         raise CodeChanged(
             f"{cell_dir}: computed by {short(recorded)}, this is {short(code_version())}; "
             "refusing to mix versions of the science (aoa-run --recompute ... computes "

@@ -29,6 +29,7 @@ from aoa_ipp.model import ModelParams
 from aoa_ipp.trajectory import STEP_FIELDS, Trajectory
 from aoa_ipp.ukf import UKFParams
 from pipeline import log_format, log_reader, log_writer
+from pipeline.provenance import code_version
 from tests._step_arrays import with_every_field
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -173,8 +174,10 @@ def test_metadata_record_holds_exactly_the_specified_keys(written):
     meta = records[0].metadata
     assert set(meta) == set(log_format.METADATA_KEYS) == {
         "format", "config", "seed", "run_index", "model", "status", "error", "n_steps",
-        "failed_step"}
+        "failed_step", "code"}
     assert all(isinstance(v, str) for v in meta.values())
+    assert json.loads(meta["code"]) == code_version()  # write_run's default: this code
+    assert log_reader.read_run(path).code == code_version()
     assert meta["format"] == "aoa_ipp.run/1"
     assert (meta["seed"], meta["run_index"], meta["n_steps"]) == ("11", "3", "501")
     assert (meta["status"], meta["error"], meta["failed_step"]) == ("ok", "", "-1")
@@ -350,7 +353,9 @@ def test_writer_reproduces_the_golden_messages_byte_for_byte(path, tmp_path):
         status=run["status"], error=run["error"] or None, failed_step=int(run["failed_step"]),
         extras=extras, fields=fields)
     new_meta, new_messages = plain_records(again)
-    assert new_meta == meta
+    new_run = dict(new_meta["aoa_ipp.run"])
+    assert json.loads(new_run.pop("code")) == code_version()  # recorded since these files
+    assert {**new_meta, "aoa_ipp.run": new_run} == meta
     steps = [m for m in messages if m[0] == "/aoa/step"]
     assert [m for m in new_messages if m[0] == "/aoa/step"] == steps and len(steps) > 1
     assert new_messages == messages

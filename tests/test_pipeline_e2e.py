@@ -27,7 +27,7 @@ from pipeline.cell import CELL_FORMAT
 from pipeline.execution import FAULT_ENV
 from pipeline.log_format import ARRAY_KEYS, METADATA_KEYS, Step, run_file_name
 from pipeline.log_reader import read_run, step_messages_equal
-from pipeline.provenance import code_version
+from pipeline.provenance import code_hash
 
 TINY = ["scenario.duration=20", "scenario.window_s=10", "planner.l=1"]  # LSLA is the default
 K1 = 21  # K + 1 logged steps for 20 s at T = 1 s
@@ -108,7 +108,7 @@ def test_multirun_sweep_writes_complete_cells(tmp_path):
         assert rec["versions"] == {"python": ".".join(map(str, sys.version_info[:3])),
                                    **{p: version(p) for p in ("numpy", "scipy", "hydra-core",
                                                               "mcap", "rerun-sdk", "aoa-ipp")}}
-        assert rec["code"] == code_version()
+        assert rec["code"]["code_hash"] == code_hash()
         assert rec["started"] <= rec["finished"]
         assert {r: {k: st[k] for k in ("status", "file", "error")}
                 for r, st in rec["runs_status"].items()} == {

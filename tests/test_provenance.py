@@ -159,10 +159,11 @@ def test_a_cell_of_other_code_is_refused_unless_recomputed(tmp_path):
     for extra in ([], ["--dry-run"]):
         res = aoa_run(*extra, *ARGS, "runs=3", f"out={out}", cwd=tmp_path)
         assert res.returncode == 2 and res.stdout == ""
-        assert res.stderr.strip().splitlines() == [
-            f"aoa-run: error: {out}: computed by {short(old)}, this is {short(code_version())}; "
-            "refusing to mix versions of the science (aoa-run --recompute ... computes it "
-            "again from scratch)"]
+        (line,) = res.stderr.strip().splitlines()
+        assert line.startswith(f"aoa-run: error: {out}: computed by {short(old)}, this is "
+                               f"code {code_hash()[:12]}")
+        assert line.endswith("; refusing to mix versions of the science (aoa-run --recompute "
+                             "... computes it again from scratch)")
         assert tree(out) == before
 
     res = aoa_run("--dry-run", "--recompute", *ARGS, "runs=3", f"out={out}", cwd=tmp_path)
@@ -176,10 +177,10 @@ def test_a_cell_of_other_code_is_refused_unless_recomputed(tmp_path):
     assert f"aoa-run: --recompute: {out}: removed 3 files of other code" in res.stdout
     assert "3/3 runs ok, 0 failed (0 kept, 3 computed)" in res.stdout
     rec = record(out)
-    assert rec["code"] == code_version() and len(rec["sessions"]) == 1
+    assert rec["code"]["code_hash"] == code_hash() and len(rec["sessions"]) == 1
     for r in range(2):
         assert step_messages_equal(read_run(out / run_file_name(r)), reference[r])
-        assert read_run(out / run_file_name(r)).code == code_version()
+        assert read_run(out / run_file_name(r)).code == rec["code"]
 
 
 # ------------------------------------------------------------------ the analysis names it

@@ -13,7 +13,7 @@ from __future__ import annotations
 from pipeline.log_format import iter_run_files, run_file_name
 from pipeline.log_reader import read_run
 from pipeline.precheck import precheck_cells
-from pipeline.provenance import code_version
+from pipeline.provenance import code_hash
 
 from .reliability._util import TINY, aoa_run, record, same_runs
 
@@ -44,7 +44,7 @@ def test_a_sweep_through_submitit_local_equals_the_basic_launcher(tmp_path):
     for name in NAMES:
         cell = out / name
         rec = record(cell)
-        assert rec["finished"] is not None and rec["code"] == code_version()
+        assert rec["finished"] is not None and rec["code"]["code_hash"] == code_hash()
         assert [(s["kept"], s["computed"], s["failed"]) for s in rec["sessions"]] == [
             (0, RUNS, 0)]
         assert [p.name for p in iter_run_files(cell)] == [run_file_name(r) for r in range(RUNS)]

@@ -86,6 +86,19 @@ def resume(out, *args):
     return res
 
 
+def resume_keeps_every_file(out, cell, reference_sweep, kept, history, *args):
+    """Resume with ``args``: the ``kept`` run files on disk are kept untouched, the rest
+    computed; ``sessions(cell) == history``; the sweep equals the uninterrupted one."""
+    before = identities(cell)
+    assert len(before) == kept
+    res = resume(out, *args)
+    assert f"{RUNS}/{RUNS} runs ok, 0 failed ({kept} kept, {RUNS - kept} computed)" in res.stdout
+    after = identities(cell)
+    assert {k: after[k] for k in before} == before
+    assert sessions(cell) == history
+    assert_matches_reference(out, reference_sweep)
+
+
 def test_killed_during_a_run(tmp_path, reference_sweep, cases):
     with cases("SIGKILL with run 4 of cell 1 in flight (2 workers, batch 1)"):
         out = tmp_path / "sweep"
@@ -114,13 +127,8 @@ def test_killed_between_runs(tmp_path, reference_sweep, cases):
                           lambda c: ok_runs(c[3]) == [0, 1, 2], "runs 0-2 recorded")
         assert sorted(p.name for p in cells[3].iterdir()) == sorted(
             ["cell.json"] + [run_file_name(r) for r in range(3)])
-        before = identities(cells[3])
-        res = resume(out, "runner.workers=2", "runner.batch_size=1")
-        assert f"{RUNS}/{RUNS} runs ok, 0 failed (3 kept, 3 computed)" in res.stdout
-        after = identities(cells[3])
-        assert {k: after[k] for k in before} == before
-        assert sessions(cells[3]) == [(0, 3, 0), (3, 3, 0)]
-        assert_matches_reference(out, reference_sweep)
+        resume_keeps_every_file(out, cells[3], reference_sweep, 3, [(0, 3, 0), (3, 3, 0)],
+                                "runner.workers=2", "runner.batch_size=1")
 
 
 def test_killed_twice_the_second_time_in_the_second_cell(tmp_path, reference_sweep, cases):
@@ -158,13 +166,8 @@ def test_killed_after_files_renamed_but_not_recorded(tmp_path, reference_sweep, 
         assert ok_runs(cells[3]) == []
         assert sorted(p.name for p in cells[3].glob("run_*")) == [run_file_name(r)
                                                                  for r in range(3)]
-        before = identities(cells[3])
-        res = resume(out, "runner.workers=2", "runner.batch_size=2")
-        assert f"{RUNS}/{RUNS} runs ok, 0 failed (3 kept, 3 computed)" in res.stdout
-        after = identities(cells[3])
-        assert {k: after[k] for k in before} == before
-        assert sessions(cells[3]) == [(0, 0, 0), (3, 3, 0)]
-        assert_matches_reference(out, reference_sweep)
+        resume_keeps_every_file(out, cells[3], reference_sweep, 3, [(0, 0, 0), (3, 3, 0)],
+                                "runner.workers=2", "runner.batch_size=2")
 
 
 def test_kill_inside_a_write_or_rename(tmp_path, reference_sweep, cases):
