@@ -179,6 +179,8 @@ def _check_directories(checked, recompute: bool) -> list[str]:
 
     stale = []
     for cell in checked:
+        if cell.directory is None:  # named by the job only: its task checks it
+            continue
         try:
             check_cell(Path(cell.directory), config_hash(cell.config), code_hash())
         except CodeChanged:
@@ -199,6 +201,10 @@ def _dry_run(checked, recompute: bool) -> int:
     total_kept = total_todo = 0
     for cell in checked:
         chash, runs, note = config_hash(cell.config), int(cell.config["runs"]), ""
+        if cell.directory is None:
+            print(f"(directory named by the job): config {chash[:12]}, {runs} to compute at most")
+            total_todo += runs
+            continue
         try:
             plan = plan_cell(Path(cell.directory), chash, runs, seed=int(cell.config["seed"]),
                              code_hash=code_hash(), dry_run=True)

@@ -182,10 +182,10 @@ class _Composer:
 class CheckedCell:
     """One cell of a prechecked command line: its resolved ``config``, its output
     ``directory`` (as Hydra will name it, relative to the working directory unless ``out``
-    is absolute) and its ``overrides``."""
+    is absolute; None if only the job can name it) and its ``overrides``."""
 
     config: dict
-    directory: str
+    directory: Optional[str]
     overrides: tuple[str, ...]
 
 
@@ -209,12 +209,16 @@ def _set_job(cfg: DictConfig, parsed_cell: list) -> None:
     HydraConfig.instance().set_config(cfg)
 
 
-def _cell_directory(cfg: DictConfig, multirun: bool) -> str:
+def _cell_directory(cfg: DictConfig, multirun: bool) -> Optional[str]:
     """The job's output directory, as Hydra derives it: ``hydra.run.dir``, or
-    ``hydra.sweep.dir/hydra.sweep.subdir`` (after :func:`_set_job`)."""
-    if not multirun:
-        return str(cfg.hydra.run.dir)
-    return os.path.join(str(cfg.hydra.sweep.dir), str(cfg.hydra.sweep.subdir))
+    ``hydra.sweep.dir/hydra.sweep.subdir`` (after :func:`_set_job`); None when it names
+    what only the job knows (e.g. ``${hydra.job.num}`` or ``${hydra.job.id}``)."""
+    try:
+        if not multirun:
+            return str(cfg.hydra.run.dir)
+        return os.path.join(str(cfg.hydra.sweep.dir), str(cfg.hydra.sweep.subdir))
+    except oc_errors.OmegaConfBaseException:
+        return None
 
 
 def precheck_cells(argv: list[str]) -> list[CheckedCell]:
