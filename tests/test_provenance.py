@@ -197,7 +197,7 @@ def test_analysis_names_a_cell_of_mixed_code(tmp_path):
     for r in (2, 3):  # what a resume by other code would have left, before this check
         log = read_run(out / run_file_name(r))
         write_run(out / run_file_name(r), log.arrays, config=cfg, seed=0, run_index=r,
-                  model=build_scenario(cfg).model, ukf=build_estimator(cfg),
+                  model=build_scenario(cfg).model, ukf=build_estimator(cfg).lookahead_ukf,
                   code={"code_hash": "ef" * 32, "git_commit": None, "git_dirty": None})
     cell = load_cell(out)
     assert cell.code_versions == {code_hash(): [0, 1], "ef" * 32: [2, 3]}

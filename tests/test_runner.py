@@ -173,7 +173,7 @@ def test_resume_keeps_complete_runs_and_redoes_the_rest(tmp_path, session):
     other_code = dict(code_version(), code_hash="0" * 64)
     log0 = originals[0]
     write_run(cell / run_file_name(0), log0.arrays, config=cfg, seed=0, run_index=0,
-              model=build_scenario(cfg).model, ukf=build_estimator(cfg), code=other_code)
+              model=build_scenario(cfg).model, ukf=build_estimator(cfg).lookahead_ukf, code=other_code)
     before[0] = identity(cell / run_file_name(0))
 
     plan = plan_cell(cell, config_hash(cfg), 5, seed=0, code_hash=code_hash())
