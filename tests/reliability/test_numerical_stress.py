@@ -111,6 +111,8 @@ def assert_files_finite(cell, failed_expected: dict) -> list:
                 assert np.isfinite(value[a["heard"]]).all()
             elif key == "plan" and not np.isfinite(value).all():
                 nan_plan.append(r)
+            elif key == "nis":  # documented NaN: steps without a heard beacon (k = 0)
+                np.testing.assert_array_equal(np.isnan(value), a["nis_dof"] == 0)
             elif key != "heard":
                 assert np.isfinite(value).all(), (r, key)
         if r in failed_expected:
