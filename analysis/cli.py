@@ -38,8 +38,8 @@ def default_window_s(config: dict) -> float:
     return 200.0 if duration <= 500.0 else 500.0
 
 
-def _pcrlb(cell):
-    """(series (K+1,), None) or (None, reason)."""
+def _pcrlb(cell, per_run: bool = False):
+    """(series (K+1,), None) or (None, reason); the series of each run (N, K+1) with ``per_run``."""
     a = cell.arrays
     need = [k for k in ("truth", "omega", "beacons", "heard") if k not in a]
     if need:
@@ -50,11 +50,12 @@ def _pcrlb(cell):
     try:
         model = M.model_params_from(cell.model, sc)
         P0 = np.diag(np.asarray(sc["P0"], dtype=float).reshape(3))
-        series = M.pcrlb_det(a["truth"], a["omega"], a["beacons"], a["heard"], P0, model)
+        series = M.pcrlb_det(a["truth"], a["omega"], a["beacons"], a["heard"], P0, model,
+                             per_run=per_run)
     except Exception as exc:  # noqa: BLE001 - the bound is an extra; report, do not abort
         return None, f"PCRLB failed: {type(exc).__name__}: {exc}"
     series = np.asarray(series, dtype=float)
-    if series.shape != cell.t.shape:
+    if series.shape[-1:] != cell.t.shape:
         return None, f"PCRLB has shape {series.shape}, expected {cell.t.shape}"
     return series, None
 
@@ -256,6 +257,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="bootstrap resamples for the 95%% intervals (0 disables; default 1000)")
     p.add_argument("--seed", type=int, default=M.DEFAULT_SEED, help="bootstrap seed (default 0)")
     p.add_argument("--no-figures", action="store_true", help="do not write PNG figures")
+    p.add_argument("--export", choices=("parquet",), default=None,
+                   help="also write PATH/steps.parquet (one row per cell, run and step) and "
+                        "PATH/cells.parquet (one row per cell); see analysis/export.py")
     return p
 
 
@@ -283,6 +287,10 @@ def main(argv=None) -> int:
     single = cells == [root]
     results: list[tuple[str, dict | None, str | None]] = []
     n = len(cells)
+    export = None
+    if args.export == "parquet":
+        from .export import ParquetExport
+        export = ParquetExport(root)
     for i, cdir in enumerate(cells, 1):
         rel = "." if cdir == root else str(cdir.relative_to(root))
         try:
@@ -300,6 +308,13 @@ def main(argv=None) -> int:
         print(f"[{i}/{n}] {rel}: {_brief(m)}", file=sys.stderr)
         for p in cell.problems:
             print(f"    skipped {p}", file=sys.stderr)
+        if export is not None:
+            for name, steps in export.add(rel, cell, m):
+                print(f"    exported the {steps} recovered steps of {name}", file=sys.stderr)
+    if export is not None:
+        written = export.close() if export.parts else []
+        for f in written:
+            print(f"wrote {f}")
 
     ok = [(rel, m) for rel, m, err in results if m is not None]
     if single:

@@ -115,16 +115,19 @@ def model_params_from(model: dict | None, scenario: dict | None):
     return ModelParams(**kwargs)
 
 
-def pcrlb_det(truth, omega, beacons, heard, P0, model, include_range_term=True):
+def pcrlb_det(truth, omega, beacons, heard, P0, model, include_range_term=True,
+              per_run=False):
     """Mean over runs of ``det(J_k^-1)`` along the true trajectories (Tichavsky et al. 1998).
 
     Shapes: truth (N, K+1, 3), omega (N, K+1), beacons (N, K+1, B, 2), heard (N, K+1, B),
-    P0 (3, 3) -> (K+1,). Uses :func:`aoa_ipp.bounds.pcrlb`, which returns the bound
-    ``J_k^-1`` (the inverse Fisher information) per run and step.
+    P0 (3, 3) -> (K+1,), or (N, K+1) before the mean with ``per_run``. Uses
+    :func:`aoa_ipp.bounds.pcrlb`, which returns the bound ``J_k^-1`` (the inverse Fisher
+    information) per run and step.
     """
     bound = pcrlb(truth, omega, beacons, heard, np.asarray(P0, dtype=float), model,
                   include_range_term=include_range_term)
-    return det3x3(bound).mean(axis=0)
+    dets = det3x3(bound)
+    return dets if per_run else dets.mean(axis=0)
 
 
 # --------------------------------------------------------------------------- NEES
