@@ -75,6 +75,20 @@ def _json_clean(x):
     return x
 
 
+def summarize_cell(cell, window_s: float | None = None, band: float = M.DEFAULT_BAND,
+                   n_boot: int = M.DEFAULT_BOOTSTRAP, seed: int = M.DEFAULT_SEED):
+    """Every metric of a loaded :class:`analysis.load.Cell` (:func:`analysis.metrics.summarize`
+    with its PCRLB) -> (CellMetrics, the final window in s used)."""
+    w = float(window_s) if window_s is not None else default_window_s(cell.config)
+    pc, pc_reason = _pcrlb(cell)
+    a = cell.arrays
+    cm = M.summarize(cell.t, a["truth"], a["estimate"], a["covariance"],
+                     decision_time_s=a.get("decision_time_s"), pcrlb_series=pc,
+                     window_s=w, band=band, n_boot=n_boot, seed=seed, pcrlb_reason=pc_reason,
+                     arrays=a)
+    return cm, w
+
+
 def analyze_cell(cell_dir, window_s: float | None = None, band: float = M.DEFAULT_BAND,
                  n_boot: int = M.DEFAULT_BOOTSTRAP, seed: int = M.DEFAULT_SEED,
                  figures: bool = True) -> tuple[dict, object]:
@@ -84,13 +98,7 @@ def analyze_cell(cell_dir, window_s: float | None = None, band: float = M.DEFAUL
     """
     cell = load_cell(cell_dir)
     desc = describe(cell.config)
-    w = float(window_s) if window_s is not None else default_window_s(cell.config)
-    pc, pc_reason = _pcrlb(cell)
-    a = cell.arrays
-    cm = M.summarize(cell.t, a["truth"], a["estimate"], a["covariance"],
-                     decision_time_s=a.get("decision_time_s"), pcrlb_series=pc,
-                     window_s=w, band=band, n_boot=n_boot, seed=seed, pcrlb_reason=pc_reason,
-                     arrays=a)
+    cm, w = summarize_cell(cell, window_s, band, n_boot, seed)
     failed = [p for p in cell.problems if p.kind == "failed"]
     covered = {p.file for p in cell.problems}
     failed_list = [{"file": p.file, "error": p.problem} for p in failed]

@@ -1,7 +1,7 @@
 """Rerun recordings of runs and cells: ``aoa-view PATH [--save FILE.rrd] [--max-runs N]``.
 
-PATH is one run file (``run_0003.mcap``) or a cell directory, whose runs are overlaid in one
-recording. With ``--save`` the recording is only written to an ``.rrd`` file (headless);
+PATH is one run file (``run_0003.mcap``), a cell directory, whose runs are overlaid in one
+recording with the cell's analysis, or a sweep directory of analysed cells. With ``--save`` the recording is only written to an ``.rrd`` file (headless);
 otherwise it is written to a temporary ``.rrd`` that a Rerun Viewer bound to 127.0.0.1 opens.
 
 Entity layout (``run_XXXX`` is the run index, k = 0..K the step):
@@ -23,6 +23,23 @@ Entity layout (``run_XXXX`` is the run index, k = 0..K the step):
   :data:`aoa_ipp.trajectory.STEP_FIELDS` under its name (``omega``, ``objective``,
   ``decision_time_s``, ...), as logged or through its entry in :data:`SERIES_TRANSFORMS`
   (``objective``: log10 unless it can be <= 0, see :func:`objective_series`).
+
+A cell directory also gets the cell's analysis (:func:`log_cell_analysis`, the metric
+functions of :mod:`analysis.metrics` through :func:`analysis.cli.summarize_cell`):
+
+- ``analysis/objective/{A,Jbar,pcrlb}`` — log10 of A_k = det cov_runs(x - xhat), of
+  Jbar_k = mean_runs det P_k|k and of the PCRLB mean_runs det J_k^-1, on one plot;
+  ``analysis/objective/settling`` — a marker on A_k at its settling time (and a TextLog
+  line in ``analysis/events`` at that time);
+- ``analysis/nees/{mean,lower,upper}`` — the run-mean NEES and its 95 % chi-square band;
+- ``analysis/metrics`` — the cell's metrics (metrics.json if the cell was analysed, else
+  computed here without the intervals) as a markdown TextDocument.
+
+A sweep directory (one whose sub-directories are cells analysed by ``aoa-analyze``) is
+shown by its analysis only (:func:`log_sweep`): ``sweep/A/<cell>`` overlays every cell's
+log10 A_k (from its series.csv), ``sweep/table2`` and ``sweep/table3`` are Tables 2-3
+beside the paper (markdown, as :mod:`analysis.tables` writes them) when the cells form that
+experiment, and ``sweep/summary`` lists the cells' main metrics.
 
 Every time-varying entity is sent with one :func:`rerun.send_columns` call on the ``step``
 (sequence) and ``time`` (duration, s) timelines. Non-finite rows (a failed run after its
@@ -356,19 +373,215 @@ def log_runs(runs, recording: rr.RecordingStream,
     return notes
 
 
-def make_blueprint(fields: tuple[StepField, ...] = STEP_FIELDS) -> rrb.Blueprint:
-    """The 2D map on the left, one time-series view per series on the right."""
+def make_blueprint(fields: tuple[StepField, ...] = STEP_FIELDS, kind: str = "runs") -> rrb.Blueprint:
+    """The layout of a recording of ``kind`` ``runs`` (one run file), ``cell`` or ``sweep``.
+
+    Runs: the 2D map on the left, one time-series view per series on the right; a cell
+    adds a tab of its analysis (objectives, mean NEES, metrics document); a sweep shows the
+    overlaid A_k beside the tables.
+    """
+    if kind == "sweep":
+        docs = [rrb.TextDocumentView(origin=f"sweep/{name}", name=name) for name in SWEEP_DOCS]
+        return rrb.Blueprint(
+            rrb.Horizontal(rrb.TimeSeriesView(origin="sweep/A", name="log10 A_k of every cell"),
+                           rrb.Tabs(*docs), column_shares=[1, 1]),
+            rrb.TimePanel(state="expanded"), collapse_panels=False)
     series = [rrb.TimeSeriesView(origin=f"series/{key}", name=title)
               for key, title in series_views(fields)]
-    return rrb.Blueprint(
-        rrb.Horizontal(
-            rrb.Spatial2DView(origin="map", name="map (km)"),
-            rrb.Grid(*series),
-            column_shares=[3, 2],
-        ),
-        rrb.TimePanel(state="expanded"),
-        collapse_panels=False,
+    runs = rrb.Horizontal(
+        rrb.Spatial2DView(origin="map", name="map (km)"),
+        rrb.Grid(*series),
+        column_shares=[3, 2],
+        name="runs",
     )
+    if kind == "cell":
+        analysis = rrb.Horizontal(
+            rrb.Vertical(
+                rrb.TimeSeriesView(origin="analysis/objective",
+                                   name="log10 A_k, Jbar_k and PCRLB"),
+                rrb.TimeSeriesView(origin="analysis/nees", name="mean NEES and 95 % band"),
+                rrb.TextLogView(origin="analysis/events", name="events")),
+            rrb.TextDocumentView(origin="analysis/metrics", name="metrics"),
+            column_shares=[3, 2], name="analysis")
+        layout = rrb.Tabs(runs, analysis)
+    else:
+        layout = runs
+    return rrb.Blueprint(layout, rrb.TimePanel(state="expanded"), collapse_panels=False)
+
+
+# ---------------------------------------------------------------------------------------------
+# the analysis of a cell and of a sweep
+
+#: The markdown documents of a sweep recording, under ``sweep/``.
+SWEEP_DOCS = ("table2", "table3", "summary")
+
+
+def _log10(x):
+    x = np.asarray(x, dtype=float)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        return np.where(x > 0, np.log10(np.where(x > 0, x, 1.0)), np.nan)
+
+
+def metrics_markdown(m: dict, title: str, note: str = "") -> str:
+    """A cell's metrics (a metrics.json dict) as a markdown document: one table row per
+    metric of :data:`analysis.metrics.METRICS`, value or why it is missing, unit, meaning."""
+    from analysis import metrics as M
+
+    lines = [f"# {title}", ""]
+    if note:
+        lines += [note, ""]
+    runs = m.get("runs_used")
+    if runs is not None:
+        lines += [f"{runs} of {m.get('runs')} runs stacked, {m.get('steps')} steps, final window "
+                  f"{m.get('window_s'):g} s, settling band {m.get('band'):g}", ""]
+    lines += ["| metric | value | unit | what |", "| --- | --- | --- | --- |"]
+    missing = m.get("missing") or {}
+    for key, metric in M.METRICS.items():
+        value = m.get(key)
+        text = metric.format(value) if value is not None else \
+            f"n/a ({missing.get(key, 'not computed')})"
+        lines.append(f"| `{key}` | {text} | {metric.unit} | {metric.doc} |")
+    for p in m.get("damaged_files") or []:
+        lines.append(f"\nskipped {p['file']}: {p['problem']}")
+    return "\n".join(lines) + "\n"
+
+
+def log_cell_analysis(cell_dir, rec: rr.RecordingStream) -> list[str]:
+    """Log the analysis of the cell at ``cell_dir`` (entities in the module docstring).
+
+    The window and band are metrics.json's when the cell was analysed, else the defaults
+    of ``aoa-analyze``. Returns notes for the user (why something is not shown).
+    """
+    import json
+
+    from analysis import metrics as M
+    from analysis.cli import summarize_cell
+    from analysis.load import CellError, describe, label, load_cell
+
+    cell_dir = Path(cell_dir)
+    try:
+        cell = load_cell(cell_dir)
+    except CellError as exc:
+        return [f"no analysis: {exc}"]
+    stored = None
+    if (cell_dir / "metrics.json").is_file():
+        try:
+            stored = json.loads((cell_dir / "metrics.json").read_text())
+        except ValueError:
+            stored = None
+    window = stored.get("window_s") if stored else None
+    band = stored.get("band", M.DEFAULT_BAND) if stored else M.DEFAULT_BAND
+    cm, w = summarize_cell(cell, window, band, n_boot=0)
+    se = cm.series
+    t = np.asarray(se["t"], dtype=float)
+    steps = np.arange(len(t))
+    notes = []
+    black, grey = [0, 0, 0], [120, 120, 120]
+    for key, metric, color, name in (
+            ("A", "avg_objective", [214, 39, 40], "log10 A_k (actual)"),
+            ("Jbar", "avg_objective_theoretical", [31, 119, 180], "log10 Jbar_k (theoretical)"),
+            ("pcrlb", "avg_pcrlb", [44, 160, 44], "log10 PCRLB")):
+        if not _send_scalars(rec, f"analysis/objective/{key}", steps, t, _log10(se[key]),
+                             color, name):
+            notes.append(f"{cell_dir}: {name} not shown "
+                         f"({cm.missing.get(metric, 'not positive and finite')})")
+    settling = cm.scalars.get("settling_time_s")
+    if settling is not None:
+        j = int(np.argmin(np.abs((t - t[0]) - settling)))
+        path = "analysis/objective/settling"
+        rec.log(path, rr.SeriesPoints(colors=black, names="settling time of A_k",
+                                      markers="diamond", marker_sizes=8.0), static=True)
+        rr.send_columns(path, indexes=_indexes(steps[j:j + 1], t[j:j + 1]),
+                        columns=rr.Scalars.columns(scalars=_log10(se["A"][j:j + 1])),
+                        recording=rec)
+        rec.set_time("step", sequence=j)
+        rec.set_time("time", duration=float(t[j]))
+        rec.log("analysis/events", rr.TextLog(
+            f"A_k settles at t = {settling:g} s (band {band:g} of the log10 excursion, "
+            f"final window {w:g} s)", level=rr.TextLogLevel.INFO))
+        rec.reset_time()
+    else:
+        notes.append(f"{cell_dir}: no settling time ({cm.missing.get('settling_time_s')})")
+    lo, hi = M.nees_band(cell.n_runs)
+    _send_scalars(rec, "analysis/nees/mean", steps, t, se["nees"], [148, 103, 189],
+                  f"mean NEES over {cell.n_runs} runs")
+    for name, value in (("lower", lo), ("upper", hi)):
+        _send_scalars(rec, f"analysis/nees/{name}", steps, t, np.full(len(t), value), grey,
+                      f"95 % band {name} (chi2(3 N) / N)")
+    title = label(describe(cell.config)) + f" ({cell_dir.name})"
+    if stored is not None:
+        doc = metrics_markdown(stored, title, "From metrics.json (aoa-analyze).")
+    else:
+        m = dict(cm.scalars, missing=cm.missing, runs_used=cell.n_runs,
+                 runs=cell.runs_expected, steps=cell.n_steps, window_s=w, band=band,
+                 damaged_files=[p.to_dict() for p in cell.problems if p.kind != "failed"])
+        doc = metrics_markdown(m, title, "Not analysed yet: computed by aoa-view without "
+                               "the intervals (run aoa-analyze for them).")
+    rec.log("analysis/metrics", rr.TextDocument(doc, media_type=rr.MediaType.MARKDOWN),
+            static=True)
+    return notes
+
+
+def _entity_name(rel: str) -> str:
+    """A cell's relative path as one entity path part (``planner.l=1,planner.m=3`` ->
+    ``planner.l_1_planner.m_3``)."""
+    import re
+
+    return re.sub(r"[^A-Za-z0-9_.\-]+", "_", rel).strip("_") or "cell"
+
+
+def _read_series(path: Path) -> dict[str, np.ndarray]:
+    """series.csv (written by aoa-analyze) -> column -> values (empty field = NaN)."""
+    import csv
+
+    with open(path, newline="") as f:
+        rows = list(csv.DictReader(f))
+    return {c: np.array([float(r[c]) if r[c] else np.nan for r in rows])
+            for c in (rows[0].keys() if rows else ())}
+
+
+def log_sweep(root, rec: rr.RecordingStream) -> tuple[int, list[str]]:
+    """Log the analysis of the sweep at ``root`` (entities in the module docstring);
+    returns (cells shown, notes). A cell without metrics.json and series.csv is named."""
+    import json
+
+    from analysis import metrics as M
+    from analysis.load import find_cells
+    from analysis.tables import build_table, table23_cells, to_markdown
+
+    root = Path(root)
+    notes, rows, shown = [], [], 0
+    for j, cdir in enumerate(find_cells(root)):
+        rel = str(cdir.relative_to(root))
+        if not ((cdir / "metrics.json").is_file() and (cdir / "series.csv").is_file()):
+            notes.append(f"{rel}: not analysed (run aoa-analyze {root})")
+            continue
+        m = json.loads((cdir / "metrics.json").read_text())
+        se = _read_series(cdir / "series.csv")
+        rows.append((rel, m))
+        t = se["t"]
+        if _send_scalars(rec, f"sweep/A/{_entity_name(rel)}", np.arange(len(t)), t,
+                         _log10(se["A"]), _PALETTE[j % len(_PALETTE)],
+                         f"{m.get('label', rel)}: log10 A_k"):
+            shown += 1
+    cells = table23_cells([m for _, m in rows])
+    for which in ("table2", "table3"):
+        if cells:
+            doc = to_markdown(build_table(cells, which))
+        else:
+            doc = f"# {which}\n\nThe cells of {root} do not form the Tables 2-3 experiment.\n"
+        rec.log(f"sweep/{which}", rr.TextDocument(doc, media_type=rr.MediaType.MARKDOWN),
+                static=True)
+    main = [M.METRICS[k] for k in ("avg_objective", "settling_time_s", "nees_mean")]
+    lines = [f"# {root.name}: {len(rows)} analysed cells", "",
+             "| cell | label | runs | " + " | ".join(f"`{mt.key}`" for mt in main) + " |",
+             "| --- | --- | --- |" + " --- |" * len(main)]
+    for rel, m in rows:
+        lines.append(f"| {rel} | {m.get('label', '')} | {m.get('runs_used')}/{m.get('runs')} | "
+                     + " | ".join(mt.format(m.get(mt.key)) for mt in main) + " |")
+    rec.log("sweep/summary", rr.TextDocument("\n".join(lines) + "\n",
+                                             media_type=rr.MediaType.MARKDOWN), static=True)
+    return shown, notes
 
 
 # ---------------------------------------------------------------------------------------------
@@ -410,9 +623,10 @@ def _load(path: Path, max_runs: int | None, err) -> tuple[list, int]:
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="aoa-view",
-        description="Rerun recording of one run file (run_XXXX.mcap) or of a cell directory "
-                    "(its runs overlaid).")
-    p.add_argument("path", type=Path, help="run_XXXX.mcap or a cell directory")
+        description="Rerun recording of one run file (run_XXXX.mcap), of a cell directory "
+                    "(its runs overlaid and the cell's analysis) or of a sweep directory of "
+                    "analysed cells (their A_k overlaid, Tables 2-3 beside the paper).")
+    p.add_argument("path", type=Path, help="run_XXXX.mcap, a cell directory or a sweep directory")
     p.add_argument("--save", type=Path, metavar="FILE.rrd",
                    help="write the recording to FILE.rrd and exit (no viewer)")
     p.add_argument("--max-runs", type=int, default=DEFAULT_MAX_RUNS, metavar="N",
@@ -427,14 +641,20 @@ def main(argv: list[str] | None = None) -> int:
         print(f"aoa-view: {args.path}: no such file or directory", file=err)
         return 1
     max_runs = args.max_runs if args.max_runs and args.max_runs > 0 else None
-    runs, total = _load(args.path, max_runs, err)
-    if not runs:
-        what = "no run files" if total == 0 else "no readable run"
-        print(f"aoa-view: {args.path}: {what}; nothing to show", file=err)
-        return 1
+    from analysis.load import find_cells, is_cell_dir
+
+    if args.path.is_dir() and not is_cell_dir(args.path) and find_cells(args.path):
+        kind, runs = "sweep", []
+    else:
+        kind = "cell" if args.path.is_dir() else "runs"
+        runs, total = _load(args.path, max_runs, err)
+        if not runs:
+            what = "no run files" if total == 0 else "no readable run"
+            print(f"aoa-view: {args.path}: {what}; nothing to show", file=err)
+            return 1
 
     rec = rr.RecordingStream(APPLICATION_ID, recording_id=None, make_default=False)
-    blueprint = make_blueprint()
+    blueprint = make_blueprint(kind=kind)
     tmpdir = None
     if args.save is not None:
         args.save.parent.mkdir(parents=True, exist_ok=True)
@@ -443,13 +663,23 @@ def main(argv: list[str] | None = None) -> int:
         tmpdir = tempfile.TemporaryDirectory(prefix="aoa-view-")
         target = Path(tmpdir.name) / "view.rrd"
     rec.save(target, default_blueprint=blueprint)
-    notes = log_runs(runs, rec)
+    if kind == "sweep":
+        shown, notes = log_sweep(args.path, rec)
+        what = f"{shown} analysed cell(s)"
+    else:
+        notes = log_runs(runs, rec)
+        if kind == "cell":
+            notes += log_cell_analysis(args.path, rec)
+        what = f"{len(runs)} run(s)" + (" and the cell's analysis" if kind == "cell" else "")
     rec.flush()
     rec.disconnect()
     for note in notes:
         print(f"aoa-view: {note}", file=err)
+    if kind == "sweep" and shown == 0:
+        print(f"aoa-view: {args.path}: no analysed cell (run aoa-analyze first)", file=err)
+        return 1
     if args.save is not None:
-        print(f"aoa-view: wrote {target} ({len(runs)} run(s))", file=err)
+        print(f"aoa-view: wrote {target} ({what})", file=err)
         return 0
     try:
         env = dict(os.environ, RERUN_ANALYTICS="0")

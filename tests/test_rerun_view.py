@@ -419,3 +419,105 @@ def test_console_script(cell, tmp_path):
                           capture_output=True, text=True, cwd=ROOT, env=env, timeout=120)
     assert proc.returncode == 1
     assert len(proc.stderr.strip().splitlines()) == 2 and "Traceback" not in proc.stderr
+
+
+# ------------------------------------------------------------------------------------------
+# the analysis of a cell and of a sweep
+
+@pytest.fixture(scope="module")
+def analysed_sweep(tmp_path_factory):
+    """Two analysed cells of the Tables 2-3 grid (synthetic runs through the real log writer
+    and aoa-analyze); returns (root, {cell: the arrays written})."""
+    from tests.test_analyze_cli import _cli, make_cell
+
+    root = tmp_path_factory.mktemp("view_sweep")
+    written = {"l1_m3": make_cell(root / "l1_m3", runs=12, K=200, l=1, m=3),
+               "l2_m3": make_cell(root / "l2_m3", runs=12, K=200, l=2, m=3)}
+    res = _cli(root, "--no-figures", "--bootstrap", "100")
+    assert res.returncode == 0, res.stdout + res.stderr
+    return root, written
+
+
+def _documents(data, path):
+    return [r["TextDocument:text"][0] for r in data[path]["static"] if r.get("TextDocument:text")]
+
+
+def test_cell_view_shows_the_analysis(analysed_sweep, tmp_path, capsys):
+    import json
+
+    root, written = analysed_sweep
+    out = tmp_path / "cell.rrd"
+    assert rv.main([str(root / "l1_m3"), "--save", str(out), "--max-runs", "2"]) == 0
+    assert "the cell's analysis" in capsys.readouterr().err
+    data = read_back(out)
+    # A_k and Jbar_k from the written arrays (all 12 runs, not only the 2 shown)
+    runs = written["l1_m3"]
+    truth = np.stack([r["truth"] for r in runs])
+    est = np.stack([r["estimate"] for r in runs])
+    cov = np.stack([r["covariance"] for r in runs])
+    e = M.errors(truth, est)
+    A = M.actual_objective(e)
+    steps, got = series(data, "/analysis/objective/A")
+    np.testing.assert_allclose(got, np.log10(A[steps]), rtol=1e-10)
+    steps, got = series(data, "/analysis/objective/Jbar")
+    assert len(steps) == 201
+    np.testing.assert_allclose(got, np.log10(np.linalg.det(cov).mean(0)), rtol=1e-10)
+    assert len(data["/analysis/objective/pcrlb"]["rows"]) == 201
+    # the settling time: one marker at that time, on A_k
+    m = json.loads((root / "l1_m3" / "metrics.json").read_text())
+    t = np.arange(201.0)
+    settling = M.settling_time(A, t, m["window_s"], m["band"])
+    assert settling == m["settling_time_s"]
+    rows = data["/analysis/objective/settling"]["rows"]
+    assert len(rows) == 1 and rows[0]["time"] is not None and rows[0]["step"] == int(settling)
+    assert rows[0]["Scalars:scalars"][0] == pytest.approx(np.log10(A[int(settling)]))
+    events = data["/analysis/events"]["rows"]
+    assert len(events) == 1 and f"t = {settling:g} s" in events[0]["TextLog:text"][0]
+    # mean NEES and the band of a 12-run mean
+    steps, got = series(data, "/analysis/nees/mean")
+    np.testing.assert_allclose(got, M.nees(e, cov).mean(0)[steps], rtol=1e-10)
+    lo, hi = M.nees_band(12)
+    assert series(data, "/analysis/nees/lower")[1] == pytest.approx(np.full(201, lo))
+    assert series(data, "/analysis/nees/upper")[1] == pytest.approx(np.full(201, hi))
+    # the metrics document: every metric of the table, values as metrics.json has them
+    (doc,) = _documents(data, "/analysis/metrics")
+    for key, metric in M.METRICS.items():
+        assert f"| `{key}` |" in doc
+    assert f"| `avg_objective` | {M.METRICS['avg_objective'].format(m['avg_objective'])} |" in doc
+    assert "| `avg_objective_ci` | [" in doc  # the intervals come from metrics.json
+    # the runs are still there
+    assert len(data["/series/nees/run_0000"]["rows"]) == 201
+
+
+def test_sweep_view_overlays_cells_and_shows_the_tables(analysed_sweep, tmp_path, capsys):
+    import csv
+
+    from analysis.tables import PAPER_TABLE2
+
+    root, written = analysed_sweep
+    out = tmp_path / "sweep.rrd"
+    assert rv.main([str(root), "--save", str(out)]) == 0
+    assert "2 analysed cell(s)" in capsys.readouterr().err
+    data = read_back(out)
+    for cell in ("l1_m3", "l2_m3"):
+        with open(root / cell / "series.csv") as f:
+            A = np.array([float(r["A"]) for r in csv.DictReader(f)])
+        steps, got = series(data, f"/sweep/A/{cell}")
+        np.testing.assert_allclose(got, np.log10(A[steps]), rtol=1e-12)
+        assert len(steps) == 201
+    assert not any(p.startswith("/map/") for p in data)  # the analysis only
+    (t2,) = _documents(data, "/sweep/table2")
+    (t3,) = _documents(data, "/sweep/table3")
+    assert t2 == (root / "table2.md").read_text() and t3 == (root / "table3.md").read_text()
+    assert "Table 2" in t2 and f"{PAPER_TABLE2[(1, 3)]:.2f}" in t2
+    (summary,) = _documents(data, "/sweep/summary")
+    assert "l1_m3" in summary and "l2_m3" in summary
+
+
+def test_sweep_view_without_analysis_exits_nonzero(tmp_path, capsys):
+    from tests.test_analyze_cli import make_cell
+
+    make_cell(tmp_path / "sweep" / "a", runs=4, K=20)
+    make_cell(tmp_path / "sweep" / "b", runs=4, K=20, l=2)
+    assert rv.main([str(tmp_path / "sweep"), "--save", str(tmp_path / "x.rrd")]) == 1
+    assert "no analysed cell" in capsys.readouterr().err
