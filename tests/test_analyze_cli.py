@@ -208,8 +208,10 @@ def test_baselines_check_and_write(sweep, tmp_path):
     assert w.returncode == 0 and (base / "l1_m3" / "metrics.json").exists()
     ok = subprocess.run(py + ["check", str(root), str(base)], cwd=ROOT, capture_output=True, text=True)
     assert ok.returncode == 0, ok.stdout + ok.stderr
-    assert "avg_objective" in ok.stdout and "PASS" in ok.stdout
-    # a regression: the baseline objective 10x smaller (1 decade > 0.15) and settling +100 s
+    assert "avg_objective" in ok.stdout and "PASS: identical" in ok.stdout
+    # a regression: the baseline objective 10x smaller (1 decade > 0.15) and settling +100 s,
+    # in a cell without per-run values, so compared within the tolerances of the table
+    (base / "l1_m3" / "runs.npz").unlink()
     f = base / "l1_m3" / "metrics.json"
     m = json.loads(f.read_text())
     m["avg_objective"] /= 10
@@ -224,7 +226,8 @@ def test_baselines_check_and_write(sweep, tmp_path):
     assert any("l1_m3" in s and "avg_objective " in s and "REGRESSION" in s for s in lines)
     assert any("l1_m3" in s and "settling_time_s" in s and "REGRESSION" in s for s in lines)
     assert any(s.startswith("gone") and "MISSING CELL" in s for s in lines)
-    assert any("l2_m3" in s and "avg_objective " in s and s.rstrip().endswith("ok") for s in lines)
+    assert any("l2_m3" in s and "avg_objective " in s and s.rstrip().endswith("identical")
+               for s in lines)
 
 
 def test_compare_metric_tolerances():
@@ -280,20 +283,21 @@ def test_a_registered_metric_reaches_every_output(tmp_path, extra_metric, capsys
     assert len(line) == 1 and line[0].endswith(" km")
     assert f"{key} [km] (+-0.001): RMS position error" in build_parser().format_help()
 
-    # make check compares it within its tolerance
+    # make check compares it: identical on the same data, else within its tolerance
     base = tmp_path / "base"
     assert baselines.write(root, base) == 2
-    rows, ok = baselines.check(root, base)
-    assert ok and [r[4:] for r in rows if r[1] == key] == [["+-0.001", "ok"]] * 2
+    rows, ok, identical = baselines.check(root, base)
+    assert ok and identical and [r[4:] for r in rows if r[1] == key] == [["0", "-", "identical"]] * 2
     f = base / "l1_m3" / "metrics.json"
     old = json.loads(f.read_text())
     f.write_text(json.dumps(dict(old, **{key: old[key] + 2e-3})))
-    rows, ok = baselines.check(root, base)
-    assert not ok and [r[5] for r in rows if r[1] == key] == ["REGRESSION", "ok"]
+    rows, ok, identical = baselines.check(root, base)
+    assert not ok and [r[5:] for r in rows if r[1] == key] == [
+        ["tolerance +-0.001", "REGRESSION"], ["-", "identical"]]
     # a baseline from before the metric existed: reported as new, not a regression
     f.write_text(json.dumps({k: v for k, v in old.items() if k != key}))
-    rows, ok = baselines.check(root, base)
-    assert ok and [r[5] for r in rows if r[1] == key] == ["new", "ok"]
+    rows, ok, identical = baselines.check(root, base)
+    assert ok and not identical and [r[6] for r in rows if r[1] == key] == ["new", "identical"]
 
 
 def test_register_metric_refuses_a_key_twice(extra_metric):
