@@ -271,8 +271,16 @@ def check(results: Path, baseline: Path, threshold: float = SHIFT_THRESHOLD
         nm = json.loads(now_cells[rel].read_text())
         bvals = nvals = None
         if (bfile.parent / RUNS_FILE).is_file():
+            from analysis.load import CellError
+
             bvals = load_values(bfile.parent / RUNS_FILE)
-            nvals = run_values(now_cells[rel].parent, float(nm.get("window_s") or bm["window_s"]))
+            try:
+                nvals = run_values(now_cells[rel].parent,
+                                   float(nm.get("window_s") or bm["window_s"]))
+            except CellError as exc:
+                rows.append([rel, "-", "-", "-", "-", "-", f"REGRESSION (runs unreadable: {exc})"])
+                ok = identical = False
+                continue
         cell_rows = compare_cell(rel, bm, nm, bvals, nvals, threshold)
         ok &= not any(r[-1].startswith("REGRESSION") for r in cell_rows)
         identical &= all(r[-1] == "identical" for r in cell_rows)
