@@ -39,8 +39,8 @@ def default_window_s(config: dict) -> float:
     return 200.0 if duration <= 500.0 else 500.0
 
 
-def _pcrlb(cell):
-    """(series (K+1,), None) or (None, reason)."""
+def _pcrlb(cell, per_run: bool = False):
+    """(series (K+1,), None) or (None, reason); the series of each run (N, K+1) with ``per_run``."""
     a = cell.arrays
     need = [k for k in ("truth", "omega", "beacons", "heard") if k not in a]
     if need:
@@ -51,11 +51,12 @@ def _pcrlb(cell):
     try:
         model = M.model_params_from(cell.model, sc)
         P0 = np.diag(np.asarray(sc["P0"], dtype=float).reshape(3))
-        series = M.pcrlb_det(a["truth"], a["omega"], a["beacons"], a["heard"], P0, model)
+        series = M.pcrlb_det(a["truth"], a["omega"], a["beacons"], a["heard"], P0, model,
+                             per_run=per_run)
     except Exception as exc:  # noqa: BLE001 - the bound is an extra; report, do not abort
         return None, f"PCRLB failed: {type(exc).__name__}: {exc}"
     series = np.asarray(series, dtype=float)
-    if series.shape != cell.t.shape:
+    if series.shape[-1:] != cell.t.shape:
         return None, f"PCRLB has shape {series.shape}, expected {cell.t.shape}"
     return series, None
 
@@ -75,6 +76,21 @@ def _json_clean(x):
     return x
 
 
+def summarize_cell(cell, window_s: float | None = None, band: float = M.DEFAULT_BAND,
+                   n_boot: int = M.DEFAULT_BOOTSTRAP, seed: int = M.DEFAULT_SEED,
+                   settling: str = M.DEFAULT_SETTLING):
+    """Every metric of a loaded :class:`analysis.load.Cell` (:func:`analysis.metrics.summarize`
+    with its PCRLB) -> (CellMetrics, the final window in s used)."""
+    w = float(window_s) if window_s is not None else default_window_s(cell.config)
+    pc, pc_reason = _pcrlb(cell)
+    a = cell.arrays
+    cm = M.summarize(cell.t, a["truth"], a["estimate"], a["covariance"],
+                     decision_time_s=a.get("decision_time_s"), pcrlb_series=pc,
+                     window_s=w, band=band, n_boot=n_boot, seed=seed, pcrlb_reason=pc_reason,
+                     arrays=a, settling=settling)
+    return cm, w
+
+
 def analyze_cell(cell_dir, window_s: float | None = None, band: float = M.DEFAULT_BAND,
                  n_boot: int = M.DEFAULT_BOOTSTRAP, seed: int = M.DEFAULT_SEED,
                  figures: bool = True, settling: str = M.DEFAULT_SETTLING) -> tuple[dict, object]:
@@ -84,13 +100,7 @@ def analyze_cell(cell_dir, window_s: float | None = None, band: float = M.DEFAUL
     """
     cell = load_cell(cell_dir)
     desc = describe(cell.config)
-    w = float(window_s) if window_s is not None else default_window_s(cell.config)
-    pc, pc_reason = _pcrlb(cell)
-    a = cell.arrays
-    cm = M.summarize(cell.t, a["truth"], a["estimate"], a["covariance"],
-                     decision_time_s=a.get("decision_time_s"), pcrlb_series=pc,
-                     window_s=w, band=band, n_boot=n_boot, seed=seed, pcrlb_reason=pc_reason,
-                     arrays=a, settling=settling)
+    cm, w = summarize_cell(cell, window_s, band, n_boot, seed, settling)
     failed = [p for p in cell.problems if p.kind == "failed"]
     covered = {p.file for p in cell.problems}
     failed_list = [{"file": p.file, "error": p.problem} for p in failed]
@@ -262,6 +272,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="bootstrap resamples for the 95%% intervals (0 disables; default 1000)")
     p.add_argument("--seed", type=int, default=M.DEFAULT_SEED, help="bootstrap seed (default 0)")
     p.add_argument("--no-figures", action="store_true", help="do not write PNG figures")
+    p.add_argument("--export", choices=("parquet",), default=None,
+                   help="also write PATH/steps.parquet (one row per cell, run and step) and "
+                        "PATH/cells.parquet (one row per cell); see analysis/export.py")
     return p
 
 
@@ -294,6 +307,10 @@ def main(argv=None) -> int:
     results: list[tuple[str, dict | None, str | None]] = []
     replication_keys: dict[str, str] = {}
     n = len(cells)
+    export = None
+    if args.export == "parquet":
+        from .export import ParquetExport
+        export = ParquetExport(root)
     for i, cdir in enumerate(cells, 1):
         rel = "." if cdir == root else str(cdir.relative_to(root))
         try:
@@ -314,6 +331,13 @@ def main(argv=None) -> int:
             print(f"    {cell.mixed_code}", file=sys.stderr)
         for p in cell.problems:
             print(f"    skipped {p}", file=sys.stderr)
+        if export is not None:
+            for name, steps in export.add(rel, cell, m):
+                print(f"    exported the {steps} recovered steps of {name}", file=sys.stderr)
+    if export is not None:
+        written = export.close() if export.parts else []
+        for f in written:
+            print(f"wrote {f}")
 
     ok = [(rel, m) for rel, m, err in results if m is not None]
     if single:
