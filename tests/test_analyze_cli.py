@@ -281,11 +281,12 @@ def test_a_registered_metric_reaches_every_output(tmp_path, extra_metric, capsys
         m = json.loads((root / cell / "metrics.json").read_text())
         assert m[key] == pytest.approx(expect, rel=1e-12)
         keys = list(m)  # after the table's other main metrics, before the run bookkeeping
-        assert keys.index(key) == keys.index("decision_time_ms_p95") + 1
+        last_main = [x.key for x in M.metrics_in("main") if x.key != key][-1]
+        assert keys.index(key) == keys.index(last_main) + 1
         assert float(summary[cell][key]) == m[key]
         assert f"final RMSE {m[key]:.4g} km" in err
     header = next(csv.reader(open(root / "summary.csv")))
-    assert header.index(key) == header.index("decision_time_ms_p95") + 1
+    assert header.index(key) == header.index(last_main) + 1
     # the single-cell listing shows it with its unit
     assert main([str(root / "l1_m3"), "--no-figures", "--bootstrap", "0"]) == 0
     line = [s for s in capsys.readouterr().out.splitlines() if s.split()[:1] == [key]]

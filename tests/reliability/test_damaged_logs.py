@@ -260,7 +260,7 @@ def test_aoa_view_names_the_damage_and_shows_what_is_left(tmp_path, base, cases,
             assert log.damage is not None  # both cases here are detected
             assert f"aoa-view: damaged: {path}: {log.damage}" in err
             shown = RUNS
-        assert f"({shown} run(s))" in err
+        assert f"({shown} run(s)" in err
         # the recording holds the readable runs, a damaged one with its recovered steps
         rows: dict = {}
         for chunk in RrdReader(rrd).stream():

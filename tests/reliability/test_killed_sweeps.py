@@ -201,7 +201,7 @@ def test_kill_inside_a_write_or_rename(tmp_path, reference_sweep, cases):
 
         from ._util import run_main
         code, _, err = run_main(view_main, [cell, "--save", tmp_path / "v.rrd"])
-        assert code == 0 and "(4 run(s))" in err and ".part" not in err
+        assert code == 0 and "(4 run(s)" in err and ".part" not in err
 
         res = resume(out, "runner.workers=2", "runner.batch_size=1")
         assert f"{RUNS}/{RUNS} runs ok, 0 failed (4 kept, 2 computed)" in res.stdout
