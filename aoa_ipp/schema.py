@@ -32,7 +32,7 @@ from typing import Any, Callable, Mapping
 
 import numpy as np
 
-__all__ = ["ParamError", "Rule", "rules", "param", "Params", "field_info", "FieldInfo"]
+__all__ = ["ParamError", "Rule", "rules", "param", "Params", "field_info", "FieldInfo", "plain"]
 
 
 class ParamError(ValueError):
@@ -294,15 +294,16 @@ class Params:
 
     def to_dict(self) -> dict:
         """Plain values (tuples as lists, nested parameter sets as dicts)."""
-        return {f.name: _plain(getattr(self, f.name)) for f in dataclasses.fields(self)}
+        return {f.name: plain(getattr(self, f.name)) for f in dataclasses.fields(self)}
 
     def replace(self, **changes):
         return dataclasses.replace(self, **changes)
 
 
-def _plain(value):
+def plain(value):
+    """A parameter value as plain data: tuples as lists, parameter sets as dicts."""
     if isinstance(value, Params):
         return value.to_dict()
     if isinstance(value, tuple):
-        return [_plain(v) for v in value]
+        return [plain(v) for v in value]
     return value

@@ -29,7 +29,7 @@ from omegaconf import MISSING, DictConfig, ListConfig, OmegaConf
 from omegaconf import errors as oc_errors
 
 from aoa_ipp.registry import RegistryError, beacon_models, estimators, planners
-from aoa_ipp.schema import ParamError, Params, field_info, param, rules
+from aoa_ipp.schema import ParamError, Params, field_info, param, plain, rules
 from aoa_ipp.simulate import ScenarioParams
 
 SCHEMA_NAME = "aoa_schema"
@@ -130,16 +130,8 @@ def _config_default(value):
     if isinstance(value, Params):
         return dataclasses.field(default_factory=lambda: value.to_dict())
     if isinstance(value, tuple):
-        return dataclasses.field(default_factory=lambda: copy.deepcopy(list(_plain(value))))
+        return dataclasses.field(default_factory=lambda: copy.deepcopy(list(plain(value))))
     return dataclasses.field(default=value)
-
-
-def _plain(value):
-    if isinstance(value, Params):
-        return value.to_dict()
-    if isinstance(value, tuple):
-        return [_plain(v) for v in value]
-    return value
 
 
 def _derived_fields(cls, overrides: Mapping | None = None) -> list:
@@ -498,7 +490,7 @@ def parameter_table(params_class) -> list[dict]:
     rows = []
     for f in dataclasses.fields(params_class):
         info = field_info(f)
-        default = None if f.default is dataclasses.MISSING else _plain(f.default)
+        default = None if f.default is dataclasses.MISSING else plain(f.default)
         rows.append({"name": f.name, "type": str(hints[f.name]).replace("typing.", ""),
                      "default": default, "unit": info.unit,
                      "rule": ", ".join(r.text for r in info.rules), "doc": info.doc})
