@@ -143,7 +143,7 @@ class Registry(Generic[S]):
         if not isinstance(spec, self.spec_type):
             raise TypeError(f"register: expected a {self.spec_type.__name__}, got {spec!r}")
         old = self._specs.get(spec.name)
-        if old is not None and old is not spec and _same_spec(old, spec) is False:
+        if old is not None and old is not spec and not _same_spec(old, spec):
             raise ValueError(f"{self.kind} {spec.name!r} is registered twice "
                              f"({self._origin.get(spec.name) or 'built in'} and "
                              f"{origin or spec.build!r})")

@@ -32,7 +32,8 @@ from typing import Any, Callable, Mapping
 
 import numpy as np
 
-__all__ = ["ParamError", "Rule", "rules", "param", "Params", "field_info", "FieldInfo", "plain"]
+__all__ = ["ParamError", "Rule", "rules", "param", "Params", "field_info", "FieldInfo", "plain",
+           "unwrap_optional"]
 
 
 class ParamError(ValueError):
@@ -184,7 +185,8 @@ def field_info(f: dataclasses.Field) -> FieldInfo:
     return f.metadata.get("aoa_ipp", FieldInfo())
 
 
-def _unwrap_optional(tp) -> tuple[Any, bool]:
+def unwrap_optional(tp) -> tuple[Any, bool]:
+    """``(X, True)`` for an annotation ``X | None``, else ``(tp, False)``."""
     origin = typing.get_origin(tp)
     if origin in (typing.Union, types.UnionType):
         args = [a for a in typing.get_args(tp) if a is not type(None)]
@@ -200,7 +202,7 @@ def _kind(value) -> str:
 def coerce(tp, value, key: str):
     """``value`` as declared type ``tp`` (int, float, bool, str, tuple[...], a Params class,
     optional of those); raises :class:`ParamError` naming ``key``."""
-    tp, optional = _unwrap_optional(tp)
+    tp, optional = unwrap_optional(tp)
     if value is None:
         if optional:
             return None

@@ -29,7 +29,8 @@ from omegaconf import MISSING, DictConfig, ListConfig, OmegaConf
 from omegaconf import errors as oc_errors
 
 from aoa_ipp.registry import RegistryError, beacon_models, estimators, planners
-from aoa_ipp.schema import ParamError, Params, field_info, param, plain, rules
+from aoa_ipp.schema import (ParamError, Params, field_info, param, plain, rules,
+                            unwrap_optional)
 from aoa_ipp.simulate import ScenarioParams
 
 SCHEMA_NAME = "aoa_schema"
@@ -98,18 +99,10 @@ _DERIVED: dict = {}
 _OPTION_OF: dict = {}
 
 
-def _unwrap_optional(tp):
-    if typing.get_origin(tp) in (typing.Union, getattr(__import__("types"), "UnionType")):
-        args = [a for a in typing.get_args(tp) if a is not type(None)]
-        if len(args) == 1:
-            return args[0], True
-    return tp, False
-
-
 def _omegaconf_type(tp):
     """The OmegaConf annotation of a parameter type (tuples are lists; nested number lists
     are ``List[Any]`` because OmegaConf 2.3 rejects ints in nested float lists)."""
-    tp, optional = _unwrap_optional(tp)
+    tp, optional = unwrap_optional(tp)
     if tp in _SCALARS or tp is Any:
         out = tp
     elif isinstance(tp, type) and issubclass(tp, Params):
