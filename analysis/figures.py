@@ -3,7 +3,8 @@
 Matplotlib's object API with the Agg canvas (no pyplot, no global backend switch, nothing
 is shown). Every function takes its data and an output path, writes one PNG, and returns
 the path. Per cell: :func:`objective_figure` (Fig. 6b/7b), :func:`trajectory_figure`
-(Fig. 6a/7a), :func:`nees_figure`. Per sweep: :func:`decision_time_figure` (Fig. 8),
+(Fig. 6a/7a), :func:`nees_figure`. Per scenario of the leaderboard:
+:func:`objective_bands_figure`. Per sweep: :func:`decision_time_figure` (Fig. 8),
 :func:`avg_objective_bars` (Figs. 4-5), :func:`table_heatmap` (Tables 2-3).
 """
 from __future__ import annotations
@@ -64,6 +65,34 @@ def objective_figure(series: dict, title: str, path) -> Path:
     ax.set_title(f"Objective vs time - {title}")
     ax.grid(True, which="both", alpha=0.3)
     ax.legend()
+    return _save(fig, path)
+
+
+def objective_bands_figure(curves: list, title: str, path) -> Path:
+    """A_k against time with its pointwise 95 % band, one line per cell, log y axis.
+
+    ``curves``: (label, {t, A, lo, hi}) per cell, each array (K+1,) (the band from
+    ``analysis.leaderboard.objective_curve``); non-positive or missing values are not drawn.
+    """
+    fig, ax = _new((8.0, 5.0))
+    for i, (lab, c) in enumerate(curves):
+        t = np.asarray(c["t"], dtype=float)
+        A = _positive(c["A"])
+        if not np.isfinite(A).any():
+            continue
+        color = f"C{i % 10}"
+        ax.plot(t, A, color=color, lw=1.3, label=lab)
+        lo, hi = _positive(c["lo"]), _positive(c["hi"])
+        ok = np.isfinite(lo) & np.isfinite(hi)
+        if ok.any():
+            ax.fill_between(t, np.where(ok, lo, np.nan), np.where(ok, hi, np.nan),
+                            color=color, alpha=0.18, lw=0)
+    ax.set_yscale("log")
+    ax.set_xlabel("time (s)")
+    ax.set_ylabel("average objective A_k = det cov(e_k)  (km$^2$ rad$^2$)")
+    ax.set_title(f"{title}\n(lines: A_k; bands: pointwise 95 % bootstrap interval)", fontsize=10)
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend(fontsize=7)
     return _save(fig, path)
 
 
