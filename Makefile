@@ -11,13 +11,17 @@ SWEEP_SEEDS = $(if $(filter 1,$(REPS)),,seed=$(shell seq -s, 0 $$(($(REPS) - 1))
 OUT    ?= results
 CI_OUT ?= results/ci
 CI_EXPERIMENTS := ci_s1 ci_s4 ci_s4_lsla
+# issue 10's leaderboard: three experiments into one root; what the document says of the machine
+LEADERBOARD_EXPERIMENTS := leaderboard leaderboard_lsla1 leaderboard_rig
+LEADERBOARD_DIR = $(OUT)/leaderboard
+MACHINE ?= $(shell nproc) cores
 export RERUN_ANALYTICS := 0
 
 .DEFAULT_GOAL := help
-.PHONY: help venv test test-all sweep analyze ci-sweep check baselines bench soak clean
+.PHONY: help venv test test-all sweep analyze ci-sweep check baselines leaderboard bench soak clean
 
 help:  ## list the targets
-	@grep -E '^[a-z-]+:.*## ' $(MAKEFILE_LIST) | awk 'BEGIN{FS=":.*## "}{printf "  make %-10s %s\n", $$1, $$2}'
+	@grep -E '^[a-z-]+:.*## ' $(MAKEFILE_LIST) | awk 'BEGIN{FS=":.*## "}{printf "  make %-12s %s\n", $$1, $$2}'
 
 $(STAMP): pyproject.toml
 	@test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
@@ -51,6 +55,16 @@ check: ci-sweep  ## compare the CI sweep's metrics with baselines/ (non-zero exi
 
 baselines: ci-sweep  ## rewrite baselines/ from a fresh CI sweep (only after an intended change of results)
 	$(BIN)/python -m analysis.baselines write $(CI_OUT) baselines
+
+# aoa-run's exit 3 (some runs failed) does not stop it: the document lists the failed runs;
+# the analysis of a cell that cannot be analysed is reported in the document too.
+leaderboard: $(STAMP)  ## every planner on every scenario, RUNS runs each (resumable) -> docs/LEADERBOARD.md, docs/figures/leaderboard_*.png
+	@for e in $(LEADERBOARD_EXPERIMENTS); do \
+	  $(BIN)/aoa-run -m experiment=$$e runs=$(RUNS) out=$(LEADERBOARD_DIR); s=$$?; \
+	  test $$s -eq 0 -o $$s -eq 3 || exit $$s; done
+	-$(BIN)/aoa-analyze $(LEADERBOARD_DIR)
+	$(BIN)/python -m analysis.leaderboard $(LEADERBOARD_DIR) runs=$(RUNS) --doc docs/LEADERBOARD.md \
+	  --figures docs/figures --machine "$(MACHINE)"
 
 soak: $(STAMP)  ## the long randomized reliability suite (random kill times, many drawn configs)
 	$(BIN)/python -m pytest -q -m soak tests/reliability

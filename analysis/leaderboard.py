@@ -290,10 +290,15 @@ def _row(e: Entry) -> list[str]:
     c = e.comparison
     vs_a = ref or (_ratio_text(c["actual"]) if c else f"n/a ({e.comparison_problem})")
     vs_p = ref or (_ratio_text(c["theoretical"]) if c else "n/a")
-    div = len(m.get("divergent_runs") or [])
+    div = m.get("divergent_runs") or []
+    div_text = str(len(div))
+    if div:
+        shown = ", ".join(map(str, div[:5])) + (", ..." if len(div) > 5 else "")
+        div_text += (f" (run {shown}; A_k without: "
+                     f"{_fmt('avg_objective_without_divergent', m.get('avg_objective_without_divergent'))})")
     return [e.planner_label, _with_ci(m, "avg_objective", "avg_objective_ci"),
             _fmt("avg_objective_theoretical", P), _fmt("avg_pcrlb", B), eff,
-            _with_ci(m, "settling_time_s", "settling_time_ci"), nees, str(div), dec, vs_a, vs_p]
+            _with_ci(m, "settling_time_s", "settling_time_ci"), nees, div_text, dec, vs_a, vs_p]
 
 
 HEADER = ["planner", "average objective A_k, final window [95 %]", "mean det P",
@@ -368,8 +373,10 @@ def _commands(experiments, overrides) -> list[str]:
                                    "out=ROOT"])) for name, own in experiments]
 
 
-def render(board: Board, doc: Path, figures: dict, experiments, overrides, machine: str) -> str:
-    """The markdown document; ``figures`` maps a scenario to its PNG."""
+def render(board: Board, doc: Path, figures: dict, experiments, overrides, machine: str,
+           root_text: str | None = None) -> str:
+    """The markdown document; ``figures`` maps a scenario to its PNG; ``root_text``: the root
+    as the document names it (default: its path)."""
     entries = board.entries
     walls = [cell_wall_s(e.meta) for e in entries]
     done = [w for w in walls if w is not None]
@@ -379,7 +386,7 @@ def render(board: Board, doc: Path, figures: dict, experiments, overrides, machi
             if s.get("finished")]
     on_board = [e for e in entries if e.problem is None]
     lines = ["# Leaderboard: every planner on every scenario (issue 10)", "",
-             f"Written by `{PROG}` from `{board.root}`; do not edit by hand.", ""]
+             f"Written by `{PROG}` from `{root_text or board.root}`; do not edit by hand.", ""]
     lines.append(f"- **Wall time**: {_duration(sum(done) if done else None)}, the sum over the "
                  f"{len(done)} of {len(entries)} cells that have run of their sessions' wall "
                  "times (cell.json; analysis not included)"
@@ -518,14 +525,17 @@ def main(argv=None) -> int:
             figures[s] = path
     doc = Path(args.doc)
     doc.parent.mkdir(parents=True, exist_ok=True)
-    doc.write_text(render(board, doc, figures, experiments, args.overrides, args.machine))
+    doc.write_text(render(board, doc, figures, experiments, args.overrides, args.machine,
+                          args.root))
     (root / "leaderboard.json").write_text(
         json.dumps(to_json(board, figures), indent=2, allow_nan=False) + "\n")
     missing = [e for e in board.entries if e.problem is not None]
     print(f"wrote {doc} ({len(board.entries) - len(missing)} of {len(board.entries)} cells on "
           f"the board) and {len(figures)} figures in {figdir}")
-    for e in missing:
+    for e in missing[:5]:
         print(f"  not on the board: {e.name}: {e.problem}", file=sys.stderr)
+    if len(missing) > 5:
+        print(f"  ... and {len(missing) - 5} more (listed in {doc})", file=sys.stderr)
     return 1 if missing and args.require_complete else 0
 
 
