@@ -68,13 +68,17 @@ def objective_figure(series: dict, title: str, path) -> Path:
     return _save(fig, path)
 
 
-def objective_bands_figure(curves: list, title: str, path) -> Path:
+def objective_bands_figure(curves: list, title: str, path, window_s: float | None = None) -> Path:
     """A_k against time with its pointwise 95 % band, one line per cell, log y axis.
 
     ``curves``: (label, {t, A, lo, hi}) per cell, each array (K+1,) (the band from
     ``analysis.leaderboard.objective_curve``); non-positive or missing values are not drawn.
+    ``window_s``: the final window, shaded.
     """
     fig, ax = _new((8.0, 5.0))
+    if window_s and curves:
+        t_end = float(np.asarray(curves[0][1]["t"])[-1])
+        ax.axvspan(t_end - window_s, t_end, color="0.92", lw=0, label=f"final {window_s:g} s")
     for i, (lab, c) in enumerate(curves):
         t = np.asarray(c["t"], dtype=float)
         A = _positive(c["A"])

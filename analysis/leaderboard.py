@@ -374,9 +374,9 @@ def _commands(experiments, overrides) -> list[str]:
 
 
 def render(board: Board, doc: Path, figures: dict, experiments, overrides, machine: str,
-           root_text: str | None = None) -> str:
+           root_text: str | None = None, figures_dir: Path | None = None) -> str:
     """The markdown document; ``figures`` maps a scenario to its PNG; ``root_text``: the root
-    as the document names it (default: its path)."""
+    as the document names it (default: its path); ``figures_dir`` for the command line."""
     entries = board.entries
     walls = [cell_wall_s(e.meta) for e in entries]
     done = [w for w in walls if w is not None]
@@ -401,7 +401,10 @@ def render(board: Board, doc: Path, figures: dict, experiments, overrides, machi
     for cmd in _commands(experiments, overrides):
         lines.append(f"  {cmd}")
     lines.append("  aoa-analyze ROOT")
-    lines.append(f"  {PROG} ROOT --doc {doc} --figures <dir>")
+    chosen = [] if experiments == [(e, []) for e in EXPERIMENTS] else \
+        [" ".join(["--experiment", n, *own]) for n, own in experiments]
+    lines.append(" ".join(filter(None, [f"  {PROG} ROOT", *overrides, *chosen, f"--doc {doc}",
+                                        f"--figures {figures_dir or '<dir>'}"])))
     lines.append("  ```")
     lines.append("")
     lines.append(f"- **Cells**: {len(on_board)} of {len(entries)} on the board"
@@ -464,11 +467,13 @@ def scenario_figure(board: Board, scenario: str, path: Path) -> Path | None:
     """A_k against time with its pointwise 95 % band, one line per planner of ``scenario``."""
     from .figures import objective_bands_figure
 
-    curves = [(e.planner_label, e.curve) for e in board.entries
-              if e.desc["scenario"] == scenario and e.curve is not None]
-    if not curves:
+    rows = [e for e in board.entries if e.desc["scenario"] == scenario and e.curve is not None]
+    if not rows:
         return None
-    return objective_bands_figure(curves, f"Scenario {scenario}: average objective A_k", path)
+    windows = {default_window_s(e.config) for e in rows}
+    return objective_bands_figure([(e.planner_label, e.curve) for e in rows],
+                                  f"Scenario {scenario}: average objective A_k", path,
+                                  windows.pop() if len(windows) == 1 else None)
 
 
 def to_json(board: Board, figures: dict) -> dict:
@@ -526,7 +531,7 @@ def main(argv=None) -> int:
     doc = Path(args.doc)
     doc.parent.mkdir(parents=True, exist_ok=True)
     doc.write_text(render(board, doc, figures, experiments, args.overrides, args.machine,
-                          args.root))
+                          args.root, figdir))
     (root / "leaderboard.json").write_text(
         json.dumps(to_json(board, figures), indent=2, allow_nan=False) + "\n")
     missing = [e for e in board.entries if e.problem is not None]
