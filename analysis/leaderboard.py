@@ -14,7 +14,7 @@ that scenario, and one figure shows A_k against time with a pointwise 95 % band 
 Every value is read from the cells' ``metrics.json`` (written by ``aoa-analyze`` from
 :data:`analysis.metrics.METRICS`) or recomputed by the analysis functions; nothing here is a
 metric of its own. A cell that is missing, not analysed, out of date or incomplete is listed
-under "Not on the board yet" and the document is still written; ``--require-complete`` makes
+under "Missing or incomplete cells" and the document is still written; ``--require-complete`` makes
 that exit 1. ``ROOT/leaderboard.json`` holds every number of the document at full precision.
 """
 from __future__ import annotations
@@ -137,8 +137,7 @@ def _read(entry: Entry) -> None:
                          + (f" ({m.get('runs_failed')} failed)" if m.get("runs_failed") else ""))
 
 
-def objective_curve(cell, window_s: float, n_boot: int = M.DEFAULT_BOOTSTRAP,
-                    seed: int = M.DEFAULT_SEED) -> dict:
+def objective_curve(cell, n_boot: int = M.DEFAULT_BOOTSTRAP, seed: int = M.DEFAULT_SEED) -> dict:
     """A_k of a loaded cell with a pointwise 95 % interval: {t, A, lo, hi} (K+1,) each.
 
     The interval at step k is the log-basic bootstrap interval
@@ -185,7 +184,7 @@ def _compare_scenario(entries: list[Entry], curves: bool) -> None:
         if cell is None:
             continue
         if curves:
-            e.curve = objective_curve(cell, default_window_s(cell.config))
+            e.curve = objective_curve(cell)
         if e is ref:
             continue
         if ref_cell is None:
@@ -409,7 +408,7 @@ def render(board: Board, doc: Path, figures: dict, experiments, overrides, machi
     lines.append("")
     lines.append(f"- **Cells**: {len(on_board)} of {len(entries)} on the board"
                  + ("." if len(on_board) == len(entries) else
-                    " (the others are listed at the end: the leaderboard is incomplete)."))
+                    " (the others are listed under "Missing or incomplete cells")."))
     lines.append("")
     met = [s for s, g in board.goals.items() if g["status"] == "met"]
     undecided = [s for s, g in board.goals.items() if g["status"] == "undecided"]
@@ -456,7 +455,7 @@ def render(board: Board, doc: Path, figures: dict, experiments, overrides, machi
             lines += ["", f"![Scenario {s}: A_k against time, 95 % band per planner]({rel})"]
     missing = [e for e in entries if e.problem is not None]
     if missing:
-        lines += ["", "## Not on the board yet", "",
+        lines += ["", "## Missing or incomplete cells", "",
                   "| cell | scenario | planner | why |", "|---|---|---|---|"]
         for e in missing:
             lines.append(f"| `{e.name}` | {e.desc['scenario']} | {e.planner_label} | {e.problem} |")

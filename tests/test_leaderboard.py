@@ -69,7 +69,7 @@ def close(shown: float, value: float, digits: int = 3) -> bool:
 
 def test_complete_board_exits_zero_with_require_complete(tiny):
     assert tiny["rc"] == 0
-    assert "Not on the board yet" not in tiny["text"]
+    assert "Missing or incomplete cells" not in tiny["text"]
     assert "- **Cells**: 8 of 8 on the board." in tiny["text"]
 
 
@@ -172,7 +172,7 @@ def test_missing_cell_is_reported_and_fails_only_on_request(tiny):
     assert leaderboard.main(args + ["--doc", str(doc)]) == 0
     text = doc.read_text()
     missing = "planner=tree,scenario.duration=30,scenario.window_s=10,scenario=s1"
-    tail = text.split("## Not on the board yet", 1)[1]
+    tail = text.split("## Missing or incomplete cells", 1)[1]
     assert f"| `{missing}` | s1 | tree " in tail and "not run yet" in tail
     assert "1 of 2 on the board" in text and "**s1: undecided**" in text
     assert leaderboard.main(args + ["--doc", str(base / "partial2.md"), "--require-complete"]) == 1
