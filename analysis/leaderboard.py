@@ -408,7 +408,7 @@ def render(board: Board, doc: Path, figures: dict, experiments, overrides, machi
     lines.append("")
     lines.append(f"- **Cells**: {len(on_board)} of {len(entries)} on the board"
                  + ("." if len(on_board) == len(entries) else
-                    " (the others are listed under "Missing or incomplete cells")."))
+                    " (the others are listed under Missing or incomplete cells)."))
     lines.append("")
     met = [s for s, g in board.goals.items() if g["status"] == "met"]
     undecided = [s for s, g in board.goals.items() if g["status"] == "undecided"]
