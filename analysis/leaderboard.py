@@ -283,7 +283,7 @@ def _row(e: Entry) -> list[str]:
     if m.get("nees_band"):
         nees += f" {_fmt('nees_band', m['nees_band'])}"
     P, B = m.get("avg_objective_theoretical"), m.get("avg_pcrlb")
-    eff = f"{P / B:.3f}" if P and B else "n/a"
+    eff = f"{P / B:.4g}" if P and B else "n/a"
     dec = (f"{_fmt('decision_time_ms_median', m.get('decision_time_ms_median'))} / "
            f"{_fmt('decision_time_ms_p95', m.get('decision_time_ms_p95'))}")
     c = e.comparison
@@ -337,8 +337,11 @@ def _bound_sentence(rows: list[Entry]) -> str | None:
     if not have:
         return None
     effs = [e.metrics["avg_objective_theoretical"] / e.metrics["avg_pcrlb"] for e in have]
+    divergent = sum(1 for e in have if e.metrics.get("divergent_runs"))
     text = (f"Mean det P over the PCRLB along the flown path (final window): "
-            f"{min(effs):.3f}-{max(effs):.3f} across the {len(have)} planners, so the filter "
+            f"{min(effs):.4g}-{max(effs):.4g} across the {len(have)} planners"
+            + (f" (divergent runs included: {divergent} of these cells have one)" if divergent
+               else "") + ", so the filter "
             f"{'sits on the bound of whatever path is flown' if max(effs) < 1.1 else 'is not on the bound everywhere'}; "
             "det P can only fall by flying a path with a lower bound.")
     ref = next((e for e in have if e.is_reference), None)
@@ -447,6 +450,12 @@ def render(board: Board, doc: Path, figures: dict, experiments, overrides, machi
             lines.append("| " + " | ".join(_row(e)) + " |")
         lines.append("")
         lines += _goal_sentence(s, board.goals[s]).splitlines()
+        divergent = [e for e in rows if e.metrics and e.metrics.get("divergent_runs")]
+        if divergent:
+            lines += ["", f"{len(divergent)} of the {len(rows)} cells have divergent runs "
+                      f"(final-window NEES > {M.DIVERGENCE_NEES:g}); A_k, det P and the paired "
+                      "ratios include them (one such run dominates A_k), the column "
+                      "'divergent runs' gives A_k without them."]
         bound = _bound_sentence(rows)
         if bound:
             lines += ["", bound]

@@ -87,7 +87,7 @@ def test_tables_equal_the_cells_metrics(tiny):
             assert close(lo, m["avg_objective_ci"][0]) and close(hi, m["avg_objective_ci"][1])
             assert close(numbers(row[1])[0], m["avg_objective_theoretical"])
             assert close(numbers(row[2])[0], m["avg_pcrlb"])
-            assert abs(numbers(row[3])[0] - m["avg_objective_theoretical"] / m["avg_pcrlb"]) <= 5e-4
+            assert close(numbers(row[3])[0], m["avg_objective_theoretical"] / m["avg_pcrlb"], digits=4)
             if m["settling_time_s"] is None:
                 assert row[4] == "n/a"
             else:
