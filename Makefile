@@ -15,6 +15,9 @@ CI_EXPERIMENTS := ci_s1 ci_s4 ci_s4_lsla
 LEADERBOARD_EXPERIMENTS := leaderboard leaderboard_lsla1 leaderboard_rig
 LEADERBOARD_DIR = $(OUT)/leaderboard
 MACHINE ?= $(shell nproc) cores
+# extra aoa-run overrides for every leaderboard experiment (a quick look: RUNS=10
+# LEADERBOARD_ARGS="scenario.duration=100 scenario.window_s=50"; the document says so)
+LEADERBOARD_ARGS ?=
 export RERUN_ANALYTICS := 0
 
 .DEFAULT_GOAL := help
@@ -60,10 +63,10 @@ baselines: ci-sweep  ## rewrite baselines/ from a fresh CI sweep (only after an 
 # the analysis of a cell that cannot be analysed is reported in the document too.
 leaderboard: $(STAMP)  ## every planner on every scenario, RUNS runs each (resumable) -> docs/LEADERBOARD.md, docs/figures/leaderboard_*.png
 	@for e in $(LEADERBOARD_EXPERIMENTS); do \
-	  $(BIN)/aoa-run -m experiment=$$e runs=$(RUNS) out=$(LEADERBOARD_DIR); s=$$?; \
+	  $(BIN)/aoa-run -m experiment=$$e runs=$(RUNS) $(LEADERBOARD_ARGS) out=$(LEADERBOARD_DIR); s=$$?; \
 	  test $$s -eq 0 -o $$s -eq 3 || exit $$s; done
 	-$(BIN)/aoa-analyze $(LEADERBOARD_DIR)
-	$(BIN)/python -m analysis.leaderboard $(LEADERBOARD_DIR) runs=$(RUNS) --doc docs/LEADERBOARD.md \
+	$(BIN)/python -m analysis.leaderboard $(LEADERBOARD_DIR) runs=$(RUNS) $(LEADERBOARD_ARGS) --doc docs/LEADERBOARD.md \
 	  --figures docs/figures --machine "$(MACHINE)"
 
 soak: $(STAMP)  ## the long randomized reliability suite (random kill times, many drawn configs)

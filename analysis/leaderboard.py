@@ -198,21 +198,27 @@ def _compare_scenario(entries: list[Entry], curves: bool) -> None:
 
 
 def goal_verdict(entries: list[Entry]) -> dict:
-    """The issue's goal in one scenario: the best new planner (lowest paired ratio of the
-    final-window average of A_k to the reference's) and whether it is >= GOAL_FACTOR lower,
-    significantly. ``status``: met / not met / undecided (cells or comparisons missing)."""
+    """The issue's goal in one scenario: is a new planner's final-window average of A_k
+    >= GOAL_FACTOR lower than the reference's, significantly by the paired comparison?
+    ``best``: the one that meets it with the lowest ratio, else the lowest ratio of all;
+    ``status``: met / not met / undecided (cells or comparisons missing)."""
     new = [e for e in entries if e.desc["planner"] in NEW_PLANNERS]
     done = [e for e in new if e.comparison is not None]
     out = {"best": None, "status": "undecided", "ratio": None, "ci": None, "verdict": None,
            "pending": [e.planner_label for e in new if e.comparison is None]}
     if not done:
         return out
-    best = min(done, key=lambda e: e.comparison["actual"]["ratio"])
-    act = best.comparison["actual"]
-    met = act["verdict"] == "A better" and act["ratio"] <= 1.0 / GOAL_FACTOR
+    def meets(e):
+        act = e.comparison["actual"]
+        return act["verdict"] == "A better" and act["ratio"] <= 1.0 / GOAL_FACTOR
+
+    meeting = [e for e in done if meets(e)]
+    best = min(meeting or done, key=lambda e: e.comparison["actual"]["ratio"])
+    act, theo = best.comparison["actual"], best.comparison["theoretical"]
     out.update(best=best.planner_label, ratio=act["ratio"], ci=act["ci"], verdict=act["verdict"],
-               whole_interval_below=bool(act["ci"][1] <= 1.0 / GOAL_FACTOR))
-    if met:
+               whole_interval_below=bool(act["ci"][1] <= 1.0 / GOAL_FACTOR),
+               det_p=_ratio_text(theo))
+    if meeting:
         out["status"] = "met"
     elif not out["pending"]:
         out["status"] = "not met"
@@ -316,9 +322,8 @@ def _goal_sentence(scenario: str, g: dict) -> str:
     sig = {"A better": "significantly lower", "B better": "significantly higher",
            "not significant": "not significantly different"}[g["verdict"]]
     text = (f"the best new planner, {g['best']}, has {r:.3g}x the average objective of LSLA "
-            f"l=3 m=3 {ci} ({1 / r:.2f}x lower, {sig})" if r < 1 else
-            f"the best new planner, {g['best']}, has {r:.3g}x the average objective of LSLA "
-            f"l=3 m=3 {ci} ({sig})")
+            f"l=3 m=3 {ci} ({f'{1 / r:.2f}x lower, ' if r < 1 else ''}{sig}; mean det P: "
+            f"{g['det_p']})")
     if g["status"] == "met":
         extra = ("; the whole interval lies below" if g.get("whole_interval_below")
                  else "; its interval reaches above")
