@@ -256,13 +256,19 @@ def _fmt(key: str, value) -> str:
     return M.METRICS[key].format(value)
 
 
+def _ci_text(ci) -> str:
+    """``[lo, hi]`` of a ratio's interval, ``[n/a]`` when an end is not finite (as
+    ``aoa-analyze compare`` prints it)."""
+    lo, hi = ci
+    if lo is None or hi is None or not (math.isfinite(lo) and math.isfinite(hi)):
+        return "[n/a]"
+    return f"[{lo:.3g}, {hi:.3g}]"
+
+
 def _ratio_text(stat: dict | None) -> str:
     if stat is None:
         return "n/a"
-    lo, hi = stat["ci"]
-    ci = "[n/a]" if lo is None or hi is None or not (math.isfinite(lo) and math.isfinite(hi)) \
-        else f"[{lo:.3g}, {hi:.3g}]"
-    return f"{stat['ratio']:.3g} {ci} {stat['verdict']}"
+    return f"{stat['ratio']:.3g} {_ci_text(stat['ci'])} {stat['verdict']}"
 
 
 def _duration(seconds: float | None) -> str:
@@ -317,8 +323,7 @@ def _goal_sentence(scenario: str, g: dict) -> str:
     if g["best"] is None:
         return (f"**{scenario}: undecided** - no new planner ({', '.join(NEW_PLANNERS)}) is "
                 f"compared with LSLA l=3 m=3 yet.")
-    r, (lo, hi) = g["ratio"], g["ci"]
-    ci = f"[{lo:.3g}, {hi:.3g}]" if lo is not None and hi is not None else "[n/a]"
+    r, ci = g["ratio"], _ci_text(g["ci"])
     sig = {"A better": "significantly lower", "B better": "significantly higher",
            "not significant": "not significantly different"}[g["verdict"]]
     text = (f"the best new planner, {g['best']}, has {r:.3g}x the average objective of LSLA "
