@@ -351,9 +351,11 @@ def _bound_sentence(rows: list[Entry]) -> str | None:
     text = (f"Mean det P over the PCRLB along the flown path (final window): "
             f"{min(effs):.4g}-{max(effs):.4g} across the {len(have)} planners"
             + (f" (divergent runs included: {divergent} of these cells have one)" if divergent
-               else "") + ", so the filter "
-            f"{'sits on the bound of whatever path is flown' if max(effs) < 1.1 else 'is not on the bound everywhere'}; "
-            "det P can only fall by flying a path with a lower bound.")
+               else "") + (
+        ", so the filter sits on the bound of whatever path is flown: det P can only fall by "
+        "flying a path with a lower bound." if max(effs) < 1.1 else
+        f", so the filter is above the bound (up to {max(effs):.3g}x): part of det P is the "
+        "filter's, not the path's."))
     ref = next((e for e in have if e.is_reference), None)
     new = [e for e in have if e.desc["planner"] in NEW_PLANNERS]
     if ref is not None and new:
