@@ -403,9 +403,12 @@ def render(board: Board, doc: Path, figures: dict, experiments, overrides, machi
              f"Written by `{PROG}` from `{root_text or board.root}`; do not edit by hand.", ""]
     lines.append(f"- **Wall time**: {_duration(sum(done) if done else None)}, the sum over the "
                  f"{len(done)} of {len(entries)} cells that have run of their sessions' wall "
-                 "times (cell.json; analysis not included)"
+                 "times (cell.json; analysis not included; cells that ran side by side count "
+                 "each)"
                  + (f"; first start {min(starts):%Y-%m-%d %H:%M} UTC, last finish "
-                    f"{max(ends):%Y-%m-%d %H:%M} UTC" if starts and ends else "")
+                    f"{max(ends):%Y-%m-%d %H:%M} UTC "
+                    f"({_duration((max(ends) - min(starts)).total_seconds())} apart)"
+                    if starts and ends else "")
                  + f". Machine: {machine}.")
     for c in _codes(entries) or ["no cell has run yet"]:
         lines.append(f"- **Code**: {c}.")
