@@ -232,7 +232,8 @@ def simulate(scenario: Scenario, planner: Planner, estimator: Estimator | UKFPar
 
     ``estimator`` is any :class:`aoa_ipp.estimators.Estimator`, or a :class:`UKFParams`
     for the UKF with those parameters. The planner plans from the estimator's Gaussian
-    summary with the UKF parameters ``lookahead_ukf`` (default: the estimator's
+    summary with the UKF parameters ``lookahead_ukf`` (default: the planner's setting,
+    :meth:`~aoa_ipp.planners.base.Planner.lookahead_ukf`, whose default is the estimator's
     :attr:`~aoa_ipp.estimators.Estimator.lookahead_ukf`).
 
     Returns a :class:`Trajectory` with N = len(runs). A run whose filter covariance stops
@@ -242,7 +243,8 @@ def simulate(scenario: Scenario, planner: Planner, estimator: Estimator | UKFPar
     unaffected.
     """
     estimator = as_estimator(estimator)
-    ukf = estimator.lookahead_ukf if lookahead_ukf is None else lookahead_ukf
+    ukf = (planner.lookahead_ukf(estimator.lookahead_ukf) if lookahead_ukf is None
+           else lookahead_ukf)
     runs = np.asarray(list(runs), dtype=int)
     if runs.ndim != 1 or runs.size == 0:
         raise ValueError("simulate needs at least one run index")
@@ -285,8 +287,8 @@ def simulate(scenario: Scenario, planner: Planner, estimator: Estimator | UKFPar
                              f"(got {estimator.name})")
         z0 = measure(0, out.truth[:, 0])
         P_prior = np.broadcast_to(P0, (N, 3, 3))
-        m_new, P_new = update(mean0, P_prior, z0, heard[:, 0], beacons[:, 0], model, ukf,
-                              check=False)
+        m_new, P_new = update(mean0, P_prior, z0, heard[:, 0], beacons[:, 0], model,
+                              estimator.params, check=False)
         failed = ~(cholesky3(P_new)[1] & np.all(np.isfinite(m_new), axis=-1))
         for i in np.flatnonzero(failed):
             exc = CovarianceNotPositiveDefinite("filter", (np.array([i]),), runs=[runs[i]])

@@ -189,7 +189,8 @@ def run_batch(config: dict, cell_dir: str, runs: list[int], code_hash: str | Non
                 # A filter fault is a result too: its log (finite up to failed_step) is
                 # written with status "failed" so it can be inspected.
                 write_run(cell / run_file_name(r), traj.run(j), config=config, seed=seed,
-                          run_index=r, model=scenario.model, ukf=estimator.lookahead_ukf,
+                          run_index=r, model=scenario.model,
+                          ukf=planner.lookahead_ukf(estimator.lookahead_ukf),
                           status="ok" if err_j is None else "failed", error=err_j,
                           failed_step=failed_step, code=here)
             except Exception as exc:  # noqa: BLE001

@@ -121,7 +121,7 @@ def _omegaconf_type(tp):
 
 def _config_default(value):
     if isinstance(value, Params):
-        return dataclasses.field(default_factory=lambda: value.to_dict())
+        return dataclasses.field(default_factory=lambda: structured(type(value))(**value.to_dict()))
     if isinstance(value, tuple):
         return dataclasses.field(default_factory=lambda: copy.deepcopy(list(plain(value))))
     return dataclasses.field(default=value)
@@ -295,6 +295,8 @@ def _omegaconf_rule(exc: oc_errors.OmegaConfBaseException) -> str:
         return "cannot be deleted"
     m = re.match(r"Invalid type assigned: (\w+) is not a subclass of (\w+)", msg)
     if m:
+        if m.group(2) in {c.__name__ for c in _DERIVED.values() if isinstance(c, type)}:
+            return f"must be a mapping of its parameters (got {getattr(exc, 'value', None)!r})"
         return f"must be a {m.group(2)} (got a {m.group(1)})"
     return msg or type(exc).__name__
 

@@ -9,6 +9,7 @@ from typing import Any
 import numpy as np
 
 from ..model import ModelParams
+from ..schema import Params, field_info, param, rules
 from ..ukf import UKFParams
 
 
@@ -20,6 +21,40 @@ def params_from_args(params_class: type, args: tuple, kw: dict):
             raise TypeError(f"give either a {params_class.__name__} or its fields, not both")
         return args[0]
     return params_class(*args, **kw)
+
+
+def _or_estimators(name: str):
+    """A field of :class:`LookaheadUKFParams`: :class:`UKFParams`' field ``name`` (its rules,
+    unit and meaning), optional, default None = the estimator's value."""
+    info = field_info(UKFParams.__dataclass_fields__[name])
+    return param(None, *(rules.optional(rule) for rule in info.rules), unit=info.unit,
+                 doc=f"{info.doc}; null = the estimator's")
+
+
+@dataclass(frozen=True)
+class LookaheadUKFParams(Params):
+    """The UKF parameters of a planner's look-ahead, field by field over the estimator's:
+    each field set replaces the estimator's value, each null keeps it (docs/MODEL.md
+    §Planners). All null (the default) is the estimator's :class:`UKFParams` itself."""
+
+    alpha: float | None = _or_estimators("alpha")
+    beta: float | None = _or_estimators("beta")
+    kappa: float | None = _or_estimators("kappa")
+    redraw: bool | None = _or_estimators("redraw")
+
+    def over(self, ukf: UKFParams) -> UKFParams:
+        """``ukf`` with the fields set here replaced (``ukf`` itself when none is set)."""
+        changes = {k: v for k, v in self.to_dict().items() if v is not None}
+        return ukf.replace(**changes) if changes else ukf
+
+
+def lookahead_ukf_param():
+    """The declaration of ``lookahead_ukf: LookaheadUKFParams``, the field of every planner
+    that runs the UKF covariance recursion (LSLA, RIG, tree, CEM): the sigma-point
+    parameters of its look-ahead over the estimator's
+    (:attr:`aoa_ipp.estimators.Estimator.lookahead_ukf`); see :meth:`Planner.lookahead_ukf`."""
+    return param(LookaheadUKFParams(), doc="UKF parameters of the look-ahead (alpha, beta, "
+                 "kappa, redraw), each null = the estimator's")
 
 
 @dataclass
@@ -69,6 +104,14 @@ class Planner(ABC):
     params = None
     #: number of waypoints P in :attr:`Decision.branch` / :attr:`Decision.plan`
     plan_points: int = 1
+
+    def lookahead_ukf(self, estimator_ukf: UKFParams) -> UKFParams:
+        """The UKF parameters this planner's look-ahead runs with: ``estimator_ukf`` (the
+        estimator's) with the fields its parameters' ``lookahead_ukf`` sets replaced
+        (:class:`LookaheadUKFParams`). Planners without the field (straight, loiter) run no
+        look-ahead and get ``estimator_ukf``."""
+        own = getattr(self.params, "lookahead_ukf", None)
+        return estimator_ukf if own is None else own.over(estimator_ukf)
 
     def init_state(self, rngs: list[np.random.Generator], model: ModelParams) -> Any:
         """Per-batch planner state for runs whose planner streams are ``rngs``."""

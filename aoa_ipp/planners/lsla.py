@@ -38,7 +38,7 @@ from ..objectives import OBJECTIVES, det3, score, trace3
 from ..ukf import UKFParams
 from ..registry import PlannerSpec, register_planner
 from ..schema import Params, param, rules
-from .base import Belief, Decision, Planner, params_from_args as _params
+from .base import Belief, Decision, LookaheadUKFParams, Planner, lookahead_ukf_param, params_from_args as _params
 from .lsla_kernel import HAVE_NUMBA, expand_level
 
 BRANCH_MODES = ("all", "leaf")
@@ -74,6 +74,7 @@ class LSLAParams(Params):
                         doc="branch cost: sum of node objectives (all) or the leaf's (leaf)")
     predict_beacons: bool = param(False, doc="move mobile beacons on at their current "
                                   "velocity during the look-ahead (beyond the paper)")
+    lookahead_ukf: LookaheadUKFParams = lookahead_ukf_param()
 
 
 class LSLA(Planner):

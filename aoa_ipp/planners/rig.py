@@ -56,7 +56,7 @@ from ..ukf import UKFParams
 from .lsla_kernel import HAVE_NUMBA, expand_level
 from ..registry import PlannerSpec, register_planner
 from ..schema import ParamError, Params, param, rules
-from .base import Belief, Decision, Planner, params_from_args as _params
+from .base import Belief, Decision, LookaheadUKFParams, Planner, lookahead_ukf_param, params_from_args as _params
 
 
 @dataclass
@@ -282,6 +282,7 @@ class RIGParams(Params):
     bounds: tuple[float, float, float, float] | None = param(
         None, rules.optional(rules.each(rules.finite())), unit="km",
         doc="sampling box [xmin, xmax, ymin, ymax]; null = the scenario's box (Scenario.box)")
+    lookahead_ukf: LookaheadUKFParams = lookahead_ukf_param()
 
     def check(self):
         b = self.bounds

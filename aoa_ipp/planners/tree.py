@@ -42,7 +42,7 @@ from ..objectives import OBJECTIVES
 from ..registry import PlannerSpec, register_planner
 from ..schema import Params, param, rules
 from ..ukf import UKFParams
-from .base import Belief, Planner, params_from_args
+from .base import Belief, LookaheadUKFParams, Planner, lookahead_ukf_param, params_from_args
 from .belief_search import (BranchCost, beacons_at, belief_arrays, expand, feasible, finish,
                             kernel_constants)
 from .lsla import BRANCH_MODES, node_objective
@@ -81,6 +81,7 @@ class TreeParams(Params):
                                    doc="weight of log det P of the branch's last node")
     predict_beacons: bool = param(False, doc="move mobile beacons on at their current "
                                   "velocity during the look-ahead (as LSLA)")
+    lookahead_ukf: LookaheadUKFParams = lookahead_ukf_param()
 
 
 @_njit
