@@ -13,12 +13,13 @@ LSLA(l=3, m=3), seed 0:
   bound (1 % when consistent);
 - position and heading RMSE over all runs and steps, and over the final window;
 - the average actual objective A over the final window with its 95 % bootstrap
-  percentile interval, with every run and without the divergent ones;
+  percentile interval (and the log-basic one aoa-analyze reports), with every run and without the divergent ones;
 - wall time and process CPU time per run (the whole simulate call divided by the runs),
   and their ratios to the UKF's (the machine is shared: CPU time is the steadier measure).
 
 Usage: python bench/estimators.py [--runs 100] [--scenarios s1 s2 s3a s3b s5 s4] [--particles 500 1000]
-       [--out bench/results/estimators.json]
+       [--estimators ukf gsukf pf] [--out bench/results/estimators.json]
+(the UKF is always run first: the time ratios are against it, measured in the same process)
 """
 from __future__ import annotations
 
@@ -87,7 +88,9 @@ def cell_metrics(tr, window_s: float) -> dict:
         "heading_rmse_rad": float(np.sqrt(np.mean(e[:, 1:, 2] ** 2))),
         "heading_rmse_final_window_rad": float(np.sqrt(np.mean(e[:, fw, 2] ** 2))),
         "avg_objective": avg,
-        "avg_objective_ci95": list(A.percentile_interval(boot)),
+        # percentile interval, as in the first measurement (bench/results/estimators*.json)
+        "avg_objective_ci95": [float(v) for v in np.percentile(boot[np.isfinite(boot)], [2.5, 97.5])],
+        "avg_objective_ci95_log_basic": list(A.log_basic_interval(boot, avg)),
     }
     if keep.sum() >= A.MIN_RUNS_FOR_A and div.any():
         out["avg_objective_without_divergent"] = float(A.window_mean(A.actual_objective(e[keep]), t, window_s))
@@ -100,6 +103,8 @@ def main(argv=None) -> int:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--scenarios", nargs="+", default=["s1", "s2", "s3a", "s3b", "s5", "s4"])
     ap.add_argument("--particles", nargs="*", type=int, default=[500, 1000])
+    ap.add_argument("--estimators", nargs="+", default=["ukf", "gsukf", "pf"],
+                    choices=["ukf", "gsukf", "pf"])
     ap.add_argument("--out", default=str(ROOT / "bench" / "results" / "estimators.json"))
     args = ap.parse_args(argv)
 
@@ -109,8 +114,9 @@ def main(argv=None) -> int:
               "planner": "lsla l=3 m=3", "runs": args.runs, "seed": args.seed, "cells": []}
     for name in args.scenarios:
         base = [f"scenario={name}", "planner=lsla", "planner.l=3", "planner.m=3"]
-        choices = [["estimator=ukf"], ["estimator=gsukf"]]
-        choices += [["estimator=pf", f"estimator.particles={m}"] for m in args.particles]
+        choices = [["estimator=ukf"]] + ([["estimator=gsukf"]] if "gsukf" in args.estimators else [])
+        if "pf" in args.estimators:
+            choices += [["estimator=pf", f"estimator.particles={m}"] for m in args.particles]
         ukf_time = None
         for choice in choices:
             (cfg,) = precheck(base + choice)
