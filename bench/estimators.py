@@ -18,7 +18,7 @@ LSLA(l=3, m=3), seed 0:
   and their ratios to the UKF's (the machine is shared: CPU time is the steadier measure).
 
 Usage: python bench/estimators.py [--runs 100] [--scenarios s1 s2 s3a s3b s5 s4] [--particles 500 1000]
-       [--estimators ukf gsukf pf] [--out bench/results/estimators.json]
+       [--estimators ukf gsukf pf] [--pf-set estimator.bandwidth=0.5 ...] [--out bench/results/estimators.json]
 (the UKF is always run first: the time ratios are against it, measured in the same process)
 """
 from __future__ import annotations
@@ -105,6 +105,8 @@ def main(argv=None) -> int:
     ap.add_argument("--particles", nargs="*", type=int, default=[500, 1000])
     ap.add_argument("--estimators", nargs="+", default=["ukf", "gsukf", "pf"],
                     choices=["ukf", "gsukf", "pf"])
+    ap.add_argument("--pf-set", nargs="*", default=[], metavar="KEY=VALUE",
+                    help="config overrides of the particle filter's cells (estimator.bandwidth=0.5)")
     ap.add_argument("--out", default=str(ROOT / "bench" / "results" / "estimators.json"))
     args = ap.parse_args(argv)
 
@@ -116,7 +118,8 @@ def main(argv=None) -> int:
         base = [f"scenario={name}", "planner=lsla", "planner.l=3", "planner.m=3"]
         choices = [["estimator=ukf"]] + ([["estimator=gsukf"]] if "gsukf" in args.estimators else [])
         if "pf" in args.estimators:
-            choices += [["estimator=pf", f"estimator.particles={m}"] for m in args.particles]
+            choices += [["estimator=pf", f"estimator.particles={m}", *args.pf_set]
+                        for m in args.particles]
         ukf_time = None
         for choice in choices:
             (cfg,) = precheck(base + choice)

@@ -542,3 +542,24 @@ def test_compiled_particle_filter_equals_its_numpy_path(monkeypatch):
         assert np.allclose(oa.cov, ob.cov, rtol=1e-8, atol=1e-14)
         assert np.allclose(oa.nis, ob.nis, rtol=1e-9, equal_nan=True)
     assert np.allclose(sa["particles"], sb["particles"], atol=1e-10)
+
+
+def test_regularisation_bandwidth_decides_whether_the_cloud_survives_the_far_approach():
+    """Scenario 4, run 14 of seed 0, first 1000 s: the 900 s approach from 30 km, then a pass
+    within 0.15 km of a beacon at ~930 s. With the default bandwidth h = 0.2 the resample-move
+    steps of the long approach leave a cloud far narrower than the posterior, and at the pass
+    its NEES exceeds the divergence threshold 100 by orders of magnitude (measured: 7.7e5 at
+    step 930); with h = 0.5 every step's NEES stays below 100 (measured: at most 22).
+    README §Results: estimators that stay consistent (the particle filter's shortfall)."""
+    from analysis.metrics import DIVERGENCE_NEES, errors, nees
+    from pipeline.build import build_estimator, build_planner, build_scenario
+    from pipeline.precheck import precheck
+
+    worst = {}
+    for bandwidth in (0.5, 0.2):
+        (cfg,) = precheck(["scenario=s4", "scenario.duration=1000", "estimator=pf",
+                           f"estimator.bandwidth={bandwidth}"])
+        tr = simulate(build_scenario(cfg), build_planner(cfg), build_estimator(cfg), 0, [14])
+        assert tr.failed_step[0] == -1
+        worst[bandwidth] = np.nanmax(nees(errors(tr.truth, tr.estimate), tr.covariance)[0])
+    assert worst[0.5] < DIVERGENCE_NEES < worst[0.2]
