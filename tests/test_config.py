@@ -205,7 +205,18 @@ EXPERIMENTS = {
     "ci_s4_lsla": (("planner.name",), [("lsla",)],
                    {"scenario.name": "s4", "scenario.duration": 400.0, "scenario.window_s": 100.0,
                     "planner.l": 3, "planner.m": 3, "runs": 50}),
+    # the leaderboard (issue 10): three files, one root (results/leaderboard)
+    "leaderboard": (("scenario.name", "planner.name"),
+                    list(itertools.product(["s1", "s2", "s3a", "s3b", "s4", "s5"],
+                                           ["straight", "loiter", "lsla", "tree", "cem"])),
+                    {"runs": 100}),
+    "leaderboard_lsla1": (("scenario.name",), [(s,) for s in ["s1", "s2", "s3a", "s3b", "s4", "s5"]],
+                          {"planner.name": "lsla", "planner.l": 1, "planner.m": 3, "runs": 100}),
+    "leaderboard_rig": (("scenario.name",), [(s,) for s in ["s1", "s2", "s3a", "s3b", "s4", "s5"]],
+                        {"planner.name": "rig", "runs": 100}),
 }
+# experiments that write into another experiment's root
+OUT = {"leaderboard_lsla1": "results/leaderboard", "leaderboard_rig": "results/leaderboard"}
 
 
 def test_every_experiment_file_is_tested():
@@ -220,7 +231,7 @@ def test_experiment_expands_to_its_cells(name):
     for path, value in fixed.items():
         assert keyed(cells, path) == [(value,)] * len(cells), path
     for c in cells:
-        assert c["experiment"] == name and c["out"] == f"results/{name}"
+        assert c["experiment"] == name and c["out"] == OUT.get(name, f"results/{name}")
         scenario = SCENARIOS[c["scenario"]["name"]]
         if name not in ("ci_s4", "ci_s4_lsla"):
             assert_subset(scenario, c["scenario"])
