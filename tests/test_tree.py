@@ -318,7 +318,7 @@ def test_proximity_never_violated_in_closed_loop(kwargs):
     planner = TreeSearch(**kwargs)
     tr, bad = closed_loop_violations(planner, sc)
     assert len(bad) <= 0.1 * tr.omega.size
-    p = planner.p
+    p = planner.params
     for r, k in bad:
         belief = Belief(tr.estimate[r:r + 1, k], tr.covariance[r:r + 1, k], tr.beacons[r:r + 1, k],
                         np.zeros((1, 3, 2)), np.ones((1, 3), bool))

@@ -1,4 +1,5 @@
-"""What the deep planners (``tree``, ``cem``) share: node expansion, branch cost, steer-away.
+"""What the deep planners (``tree``, ``cem``) share: constructor, node expansion, branch cost,
+steer-away.
 
 A *node* is a belief reached by a branch of turn rates from the filter's current belief,
 evaluated as in LSLA (docs/MODEL.md §Planners): a UKF prediction with the node's turn rate
@@ -27,6 +28,7 @@ import numpy as np
 from ..model import ModelParams, kinematics
 from ..objectives import score
 from ..ukf import UKFParams
+from .base import Decision, Planner, params_from_args
 from .lsla import node_objective
 from .lsla_kernel import expand_nodes
 
@@ -110,6 +112,25 @@ class BranchCost:
         return cost + self.terminal_weight * node_objective(level, "logdet")
 
 
+class BeliefSearch(Planner):
+    """Base of the deep planners: ``TreeSearch(params)`` or ``TreeSearch(depth=..., ...)``
+    with the fields of ``params_class`` (likewise ``CEM``); ``plan_points`` is the params'
+    ``levels_field`` (levels of a branch), ``cost_rule`` their :class:`BranchCost`."""
+
+    #: the :class:`aoa_ipp.schema.Params` subclass of the planner's parameters
+    params_class: type
+    #: name of the params field giving the number of levels of a branch
+    levels_field: str
+
+    def __init__(self, *args, **kw):
+        self.params = params_from_args(self.params_class, args, kw)
+        self.plan_points = getattr(self.params, self.levels_field)
+        self.cost_rule = BranchCost.of(self.params)
+
+    def __repr__(self) -> str:
+        return f"{type(self).__name__}({self.params!r})"
+
+
 def feasible(level: dict, node_obj, model: ModelParams):
     """Eq. 16 and a finite objective: which evaluated nodes may lie on a chosen branch."""
     return ~(level["clearance"] < model.d_min) & np.isfinite(node_obj)
@@ -172,8 +193,6 @@ def finish(branch, plan, cost, arrays, omegas, levels: int, hold: int, objective
     (:func:`steer_away`). branch (N, levels), plan (N, levels, 2), cost (N,) of the chosen
     branches; arrays from :func:`belief_arrays`. Returns ``(Decision, steered_away (N,) bool,
     node evaluations of the fallback)``."""
-    from .base import Decision
-
     away = ~np.isfinite(cost)
     evaluated = 0
     if away.any():

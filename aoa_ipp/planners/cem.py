@@ -29,8 +29,8 @@ from ..objectives import OBJECTIVES
 from ..registry import PlannerSpec, register_planner
 from ..schema import ParamError, Params, param, rules
 from ..ukf import UKFParams
-from .base import Belief, Planner, params_from_args
-from .belief_search import (BranchCost, beacons_at, belief_arrays, expand, feasible, finish,
+from .base import Belief
+from .belief_search import (BeliefSearch, beacons_at, belief_arrays, expand, feasible, finish,
                             kernel_constants)
 from .lsla import BRANCH_MODES, node_objective
 
@@ -75,27 +75,21 @@ class CEMState:
     plan: np.ndarray
 
 
-class CEM(Planner):
+class CEM(BeliefSearch):
     """Cross-entropy receding-horizon planner (module docstring)."""
 
     name = "cem"
 
-    def __init__(self, *args, **kw):
-        """``CEM(params)`` or ``CEM(horizon=..., ...)`` (fields of :class:`CEMParams`)."""
-        self.params = self.p = params_from_args(CEMParams, args, kw)
-        self.plan_points = self.p.horizon
-        self.cost_rule = BranchCost.of(self.p)
-
-    def __repr__(self) -> str:
-        return f"CEM({self.p!r})"
+    params_class = CEMParams
+    levels_field = "horizon"
 
     def init_state(self, rngs, model: ModelParams) -> CEMState:
-        return CEMState(list(rngs), np.full((len(rngs), self.p.horizon), np.nan))
+        return CEMState(list(rngs), np.full((len(rngs), self.params.horizon), np.nan))
 
     def score(self, omegas, mean0, cov0, beacons, velocity, heard, model, ukf):
         """Branch costs of S sequences per run: omegas (N, S, H) -> cost (N, S), level-end
         positions (N, S, H, 2)."""
-        p = self.p
+        p = self.params
         n, S, H = omegas.shape
         consts = kernel_constants(model, ukf)
         mean = np.repeat(mean0, S, axis=0)
@@ -121,14 +115,14 @@ class CEM(Planner):
 
     def _shift(self, plan):
         """The previous plans (N, H) shifted by one filter step (module docstring)."""
-        steps = np.repeat(plan, self.p.hold, axis=1)
+        steps = np.repeat(plan, self.params.hold, axis=1)
         steps = np.concatenate([steps[:, 1:], steps[:, -1:]], axis=1)
-        return steps.reshape(plan.shape[0], self.p.horizon, self.p.hold).mean(axis=2)
+        return steps.reshape(plan.shape[0], self.params.horizon, self.params.hold).mean(axis=2)
 
     def search(self, state: CEMState, belief: Belief, model: ModelParams, ukf: UKFParams):
         """``(Decision, new_state, nodes_evaluated, steered_away)`` for the N runs of
         ``state``; the last (N,) bool: the runs none of whose samples was feasible."""
-        p = self.p
+        p = self.params
         arrays = belief_arrays(belief, p.predict_beacons)
         mean0, cov0, heard, beacons, velocity = arrays
         n = mean0.shape[0]

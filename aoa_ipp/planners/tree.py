@@ -42,8 +42,8 @@ from ..objectives import OBJECTIVES
 from ..registry import PlannerSpec, register_planner
 from ..schema import Params, param, rules
 from ..ukf import UKFParams
-from .base import Belief, Planner, params_from_args
-from .belief_search import (BranchCost, beacons_at, belief_arrays, expand, feasible, finish,
+from .base import Belief
+from .belief_search import (BeliefSearch, beacons_at, belief_arrays, expand, feasible, finish,
                             kernel_constants)
 from .lsla import BRANCH_MODES, node_objective
 from .lsla_kernel import _chol3, _njit, _wrap
@@ -124,26 +124,20 @@ def dominance_keep(order, run, pos, heading, cov, cost, radius, dheading, tol):
     return keep
 
 
-class TreeSearch(Planner):
+class TreeSearch(BeliefSearch):
     """Pruned deep look-ahead (module docstring); memoryless (``state`` passed through)."""
 
     name = "tree"
 
-    def __init__(self, *args, **kw):
-        """``TreeSearch(params)`` or ``TreeSearch(depth=..., ...)`` (fields of :class:`TreeParams`)."""
-        self.params = self.p = params_from_args(TreeParams, args, kw)
-        self.plan_points = self.p.depth
-        self.cost_rule = BranchCost.of(self.p)
-
-    def __repr__(self) -> str:
-        return f"TreeSearch({self.p!r})"
+    params_class = TreeParams
+    levels_field = "depth"
 
     def turn_rates(self, model: ModelParams) -> np.ndarray:
-        return np.linspace(-model.omega_max, model.omega_max, self.p.m)
+        return np.linspace(-model.omega_max, model.omega_max, self.params.m)
 
     def _prune(self, run, mean, cov, ranked):
         """Indices (ascending) of the nodes kept by the beam and dominance rules."""
-        p = self.p
+        p = self.params
         idx = np.arange(run.shape[0])
         order = np.lexsort((idx, ranked, run))  # by run, then partial cost, then index
         if p.beam:
@@ -160,7 +154,7 @@ class TreeSearch(Planner):
         """Run the search for N runs: ``(Decision, nodes_evaluated, steered_away)``: the
         number of filter-step node evaluations (the kernel's children) of the whole batch,
         and (N,) bool, the runs with no feasible branch."""
-        p = self.p
+        p = self.params
         omegas = self.turn_rates(model)
         m = p.m
         arrays = belief_arrays(belief, p.predict_beacons)
