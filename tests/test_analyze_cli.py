@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import csv
 import json
+import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -106,7 +107,7 @@ def sweep(tmp_path_factory):
     return root, a, b, res
 
 
-def test_sweep_end_to_end(sweep):
+def test_sweep_end_to_end(sweep, tmp_path):
     root, a, b, res = sweep
     assert res.returncode == 0, res.stderr
     assert "Traceback" not in res.stderr
@@ -135,14 +136,15 @@ def test_sweep_end_to_end(sweep):
     assert m["avg_objective_theoretical"] == pytest.approx(Jbar[t > 200].mean(), rel=1e-12)
     assert m["settling_time_theoretical_s"] == M.settling_time(Jbar, t, 100.0, 0.05)
     assert m["settling"] == "last-exit"
-    # --settling first-entry: the same series, the other definition
-    res2 = _cli(root / "l1_m3", "--settling", "first-entry", "--bootstrap", "0", "--no-figures")
+    # --settling first-entry: the same series, the other definition (on a copy of the cell,
+    # so the fixture's analysis stays as it is for the other tests)
+    other = shutil.copytree(root / "l1_m3", tmp_path / "l1_m3")
+    res2 = _cli(other, "--settling", "first-entry", "--bootstrap", "0", "--no-figures")
     assert res2.returncode == 0, res2.stderr
-    m2 = json.loads((root / "l1_m3" / "metrics.json").read_text())
+    m2 = json.loads((other / "metrics.json").read_text())
     assert m2["settling"] == "first-entry"
     assert m2["settling_time_s"] == M.settling_time(A, t, 100.0, 0.05, "first-entry")
     assert m2["settling_time_theoretical_s"] == M.settling_time(Jbar, t, 100.0, 0.05, "first-entry")
-    _cli(root / "l1_m3", "--bootstrap", "200", "--seed", "3")  # back to the fixture's analysis
     # the errors are drawn from N(0, P_k), so the population value of A_k is det P_k:
     # the interval must cover it (it need not cover the sample value, which det biases low)
     lo, hi = m["avg_objective_ci"]
