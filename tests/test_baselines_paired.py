@@ -1,7 +1,10 @@
 """The paired baseline check (analysis/baselines.py) on cells written by the real pipeline.
 
 Small scenario-1 cells (32 runs of 80 s, final window 30 s, LSLA l = 1, m = 3) are run by
-``aoa-run``, analysed by ``aoa-analyze`` and written as a baseline by the real ``write``.
+``aoa-run`` (one worker: the cells are what matters here, not the pool), analysed by
+``aoa-analyze`` and written as a baseline by the real ``write``; the analysis and the
+baseline commands are called through their ``main`` in this process (``make check`` runs the
+same ``main`` as a script).
 A change of the science moves every run the same way; run i sees the same beacons and
 noises in every cell of the same seed, so the paired shift is measured with an interval
 much narrower than a cell's sampling spread: sigma2 +47 %, q x1.2 and the UKF's alpha =
@@ -15,21 +18,20 @@ run's errors by c scales each A_k by c^6.
 from __future__ import annotations
 
 import json
-import subprocess
-import sys
-from pathlib import Path
+from collections import namedtuple
 
 import numpy as np
 import pytest
 
 from analysis import baselines as BL
 from analysis import metrics as M
+from analysis.cli import main as analyze_main
+from tests.reliability._util import run_main
 from tests.test_pipeline_e2e import aoa_run
 
-ROOT = Path(__file__).resolve().parents[1]
 RUNS = 32
 CELL = ["scenario=s1", "scenario.duration=80", "scenario.window_s=30", "planner.l=1",
-        "planner.m=3", f"runs={RUNS}", "runner.workers=2"]
+        "planner.m=3", f"runs={RUNS}", "runner.workers=1"]
 VARIANTS = {
     "base": [],
     "again": [],                                    # the same code and config once more
@@ -49,20 +51,21 @@ def cells(tmp_path_factory):
         root = top / name
         res = aoa_run(*CELL, *extra, f"out={root / 'cell'}", cwd=top, timeout=600)
         assert res.returncode == 0, res.stdout + res.stderr
-        an = subprocess.run([sys.executable, "-m", "analysis.cli", str(root), "--no-figures",
-                             "--bootstrap", "0"], cwd=ROOT, capture_output=True, text=True)
-        assert an.returncode == 0, an.stdout + an.stderr
+        code, out, err = run_main(analyze_main, [root, "--no-figures", "--bootstrap", "0"])
+        assert code == 0, out + err
         roots[name] = root
     base = top / "baselines"
-    w = subprocess.run([sys.executable, "-m", "analysis.baselines", "write", str(roots["base"]),
-                        str(base)], cwd=ROOT, capture_output=True, text=True)
-    assert w.returncode == 0, w.stdout + w.stderr
+    code, out, err = run_main(BL.main, ["write", roots["base"], base])
+    assert code == 0, out + err
     return roots, base
 
 
+#: what ``analysis.baselines check`` returned and printed
+Checked = namedtuple("Checked", "returncode stdout stderr")
+
+
 def _check(root, base):
-    return subprocess.run([sys.executable, "-m", "analysis.baselines", "check", str(root),
-                           str(base)], cwd=ROOT, capture_output=True, text=True)
+    return Checked(*run_main(BL.main, ["check", root, base]))
 
 
 def _row(stdout: str, metric: str) -> str:
@@ -125,7 +128,8 @@ def test_one_or_three_flipped_runs_pass(cells):
             shift, lo, hi = BL.paired_shift(key, bvals[key], now[key])
             assert lo <= 0 <= hi, (j, metric, shift, lo, hi)
             assert BL.paired_verdict(shift, lo, hi).startswith("ok")
-        shifts.append(BL.paired_shift("errors", bvals["errors"], now["errors"])[0])
+            if key == "errors":
+                shifts.append(shift)
     # some single runs move the objective by more than the threshold: the interval, not
     # the threshold, lets them pass
     assert max(np.abs(shifts)) > BL.SHIFT_THRESHOLD
