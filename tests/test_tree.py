@@ -34,27 +34,37 @@ def assert_same(a, b):
 def brute_force(belief, i, omegas, depth, hold, objective, branch, discount, terminal_weight,
                 model=MODEL, ukf=UKF):
     """Every branch of one run enumerated with the numpy UKF, one filter step at a time:
-    (cost, level turn rates, level-end positions) of the first feasible minimum, or None."""
+    (cost, level turn rates, level-end positions) of the first feasible minimum, or None.
+
+    Depth-first in lexicographic order of the branches (first level most significant), each
+    node computed once from its parent; a branch is feasible when all its nodes are, so the
+    branches below an infeasible node are not enumerated."""
     best = None
-    for seq in itertools.product(range(len(omegas)), repeat=depth):
-        mu, P = belief.mean[i], belief.cov[i]
-        cost, ok, pos, s = 0.0, True, [], 0
-        for k in seq:
+
+    def visit(mu, P, cost, s, seq, pos):
+        nonlocal best
+        if len(seq) == depth:
+            if terminal_weight:
+                cost += terminal_weight * np.log(det3(P))
+            if best is None or cost < best[0]:
+                best = (cost, omegas[seq], np.array(pos))
+            return
+        for k in range(len(omegas)):
+            m_k, P_k, c_k, s_k, ok = mu, P, cost, s, True
             for _ in range(hold):
-                s += 1
-                mp, Pp, pts = U.predict(mu, P, omegas[k], model, ukf, check=False)
+                s_k += 1
+                mp, Pp, pts = U.predict(m_k, P_k, omegas[k], model, ukf, check=False)
                 Pu = U.covariance_update(mp, Pp, belief.heard[i], belief.beacons[i], model, ukf,
                                          points=pts, check=False)
                 o = float(score(Pp if objective == "predicted" else Pu, objective))
                 d = distances(mp, belief.beacons[i])[belief.heard[i]]
                 ok &= bool(np.all(d >= model.d_min)) and np.isfinite(o)
-                cost = o if branch == "leaf" else cost + discount ** (s - 1) * o
-                mu, P = mp, Pu
-            pos.append(mu[:2].copy())
-        if terminal_weight:
-            cost += terminal_weight * np.log(det3(P))
-        if ok and (best is None or cost < best[0]):
-            best = (cost, omegas[list(seq)], np.array(pos))
+                c_k = o if branch == "leaf" else c_k + discount ** (s_k - 1) * o
+                m_k, P_k = mp, Pu
+            if ok:
+                visit(m_k, P_k, c_k, s_k, seq + [k], pos + [m_k[:2].copy()])
+
+    visit(belief.mean[i], belief.cov[i], 0.0, 0, [], [])
     return best
 
 
