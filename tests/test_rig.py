@@ -297,7 +297,7 @@ def test_make_planner_and_params():
     prm = p.params.to_dict()
     assert prm["n_samples"] == 9 and prm["r_near"] == 4.0
     assert set(prm) == {"n_samples", "r_near", "step", "budget", "prune_radius", "replan_every",
-                        "objective", "bounds"}
+                        "objective", "bounds", "around_vehicle"}
     assert RIGTree(**prm).params == p.params
 
 
@@ -307,6 +307,7 @@ def test_make_planner_and_params():
     dict(prune_radius=-0.1), dict(replan_every=0), dict(replan_every=1.5),
     dict(objective="entropy"), dict(bounds=(1.0, -1.0, 0.0, 1.0)), dict(bounds=(0.0, 1.0, 0.0)),
     dict(bounds=(0.0, 1.0, 0.0, float("inf"))), dict(bounds="box"), dict(r_near="10"),
+    dict(around_vehicle=0.0), dict(around_vehicle=-1.0), dict(around_vehicle=float("inf")),
 ])
 def test_bad_params_raise(kw):
     with pytest.raises(ValueError, match=f"^{next(iter(kw))}(\\[\\d\\])?: "):
@@ -316,3 +317,26 @@ def test_bad_params_raise(kw):
 def test_step_shorter_than_one_move_raises():
     with pytest.raises(ValueError, match="V\\*T"):
         RIGTree(step=0.01).init_state([np.random.default_rng(0)], MODEL)
+
+
+def test_around_vehicle_samples_the_square_around_each_estimate():
+    """``around_vehicle = h`` is the box ``[x-h, x+h] x [y-h, y+h]`` of each run's estimate:
+    the same trees as ``bounds`` set to that box run by run (the same uniforms); dyadic
+    numbers so the two boxes are equal bit for bit."""
+    h = 0.5
+    means = [(0.25, -0.5, np.pi), (-0.75, 0.25, 0.5)]
+    bel = belief(n=2)
+    bel.mean[:] = means
+    local = build(small_planner(around_vehicle=h), bel)
+    for r, (x, y, _) in enumerate(means):
+        one = belief(mean=means[r])
+        box = (x - h, x + h, y - h, y + h)
+        ref = small_planner(bounds=box).build_trees(one.mean, one.cov, one.beacons, one.heard,
+                                                    [np.random.default_rng(r)], MODEL, UKF)[0]
+        assert local[r].size == ref.size > 1
+        np.testing.assert_array_equal(local[r].position, ref.position)
+        np.testing.assert_array_equal(local[r].cov, ref.cov)
+    far = small_planner(bounds=(-1.0, 1.0, -1.0, 1.0)).build_trees(
+        bel.mean, bel.cov, bel.beacons, bel.heard, [np.random.default_rng(r) for r in range(2)],
+        MODEL, UKF)
+    assert not np.array_equal(far[1].position, local[1].position)

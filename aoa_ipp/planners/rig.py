@@ -264,6 +264,12 @@ class RIGParams(Params):
     (tree radius <= 4 km) r_near = 4 and 10 build nearly the same trees; a larger ``step``
     and ``budget`` (e.g. 2 and 4 km, or step 4 km) make r_near = 4 prune connections as in
     the paper's Fig. 4, at 2-3 times the cost per replan.
+
+    ``around_vehicle = h`` draws the samples in ``[x - h, x + h] x [y - h, y + h]`` around the
+    estimated position of each replan instead of the fixed box (the same uniforms of the
+    run's stream, so the stream does not move); ``bounds`` is then unused. The paper does not
+    say where its samples come from; a fixed box far larger than the vehicle's reach spends
+    most samples on directions the tree cannot follow (scenarios 4-5: a 7 x 37 km box).
     """
 
     n_samples: int = param(81, rules.at_least(1), doc="sampled waypoints (RIG iterations) per "
@@ -282,6 +288,10 @@ class RIGParams(Params):
     bounds: tuple[float, float, float, float] | None = param(
         None, rules.optional(rules.each(rules.finite())), unit="km",
         doc="sampling box [xmin, xmax, ymin, ymax]; null = the scenario's box (Scenario.box)")
+    around_vehicle: float | None = param(
+        None, rules.optional(rules.positive()), unit="km",
+        doc="half-width of a sampling square centred on the vehicle's estimate at each "
+            "replan, used instead of the box; null = sample in the box")
 
     def check(self):
         b = self.bounds
@@ -314,6 +324,7 @@ class RIGTree(Planner):
         self.n_samples, self.r_near, self.step, self.budget = p.n_samples, p.r_near, p.step, p.budget
         self.prune_radius, self.replan_every, self.objective = p.prune_radius, p.replan_every, p.objective
         self.bounds = p.bounds if p.bounds is not None else (-10.0, 10.0, -10.0, 10.0)
+        self.around_vehicle = p.around_vehicle
 
     def _max_steps(self, model: ModelParams) -> int:
         self.params.check_model(model)
@@ -331,15 +342,20 @@ class RIGTree(Planner):
         """Grow one RIG-tree per run, all runs in lockstep (step 1 of the algorithm).
 
         Shapes: means (R, 3), covs (R, 3, 3), beacons (R, B, 2), heard (R, B); rngs a list
-        of R generators (each draws ``n_samples x 2`` uniforms). Returns R :class:`RIGTreeNodes`
+        of R generators (each draws ``n_samples x 2`` uniforms, scaled to the box or, with
+        ``around_vehicle``, to the square around ``means[r, :2]``). Returns R :class:`RIGTreeNodes`
         with ``best`` and ``waypoint_node`` filled in.
         """
         R = means.shape[0]
         VT = model.V * model.T
         n_max = self._max_steps(model)
         xmin, xmax, ymin, ymax = self.bounds
-        lo, hi = np.array([xmin, ymin]), np.array([xmax, ymax])
-        samples = [lo + (hi - lo) * rng.uniform(size=(self.n_samples, 2)) for rng in rngs]
+        lo = np.broadcast_to(np.array([xmin, ymin]), (R, 2))
+        hi = np.broadcast_to(np.array([xmax, ymax]), (R, 2))
+        if self.around_vehicle is not None:
+            lo, hi = means[:, :2] - self.around_vehicle, means[:, :2] + self.around_vehicle
+        samples = [lo[r] + (hi[r] - lo[r]) * rng.uniform(size=(self.n_samples, 2))
+                   for r, rng in enumerate(rngs)]
         root_obj = score(covs, self.objective)
         trees = [_GrowingTree(means[r], covs[r], root_obj[r]) for r in range(R)]
         for j in range(self.n_samples):
