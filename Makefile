@@ -22,11 +22,11 @@ help:  ## list the targets
 $(STAMP): pyproject.toml
 	@test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install -q --upgrade pip
-	$(BIN)/python -m pip install -q -e '.[dev,dask,slurm]'
+	$(BIN)/python -m pip install -q -e '.[dev,dask,slurm,tune]'
 	-@$(BIN)/rerun analytics disable >/dev/null 2>&1
 	@touch $(STAMP)
 
-venv: $(STAMP)  ## create .venv and install the project with its dev, dask and slurm extras
+venv: $(STAMP)  ## create .venv and install the project with its dev, dask, slurm and tune extras
 
 test: $(STAMP)  ## run the test suite (fast; excludes tests marked slow)
 	$(BIN)/python -m pytest -q -m "not slow"

@@ -22,6 +22,7 @@ from omegaconf import errors as oc_errors
 
 from pipeline.schema import (CHOSEN_BY_NAME, ConfigError, conf_dir, from_omegaconf,
                              register_configs, resolve)
+from pipeline.tune import Study, allowed_target, edge_cells, is_optuna, study_of
 
 
 #: The only code-naming keys allowed in the ``hydra`` node: Hydra itself only instantiates
@@ -41,7 +42,8 @@ def _hydra_code_key(hydra_node: Any) -> Optional[str]:
         if isinstance(node, (DictConfig, Mapping)):
             for k in list(node.keys()):
                 sub = f"{path}.{k}"
-                if str(k) in ("_target_", "()") and sub not in _HYDRA_PLUGIN_TARGETS:
+                if str(k) in ("_target_", "()") and sub not in _HYDRA_PLUGIN_TARGETS \
+                        and not allowed_target(sub, node[k]):
                     return sub
                 try:
                     child = node._get_node(k) if isinstance(node, DictConfig) else node[k]
@@ -182,11 +184,13 @@ class _Composer:
 class CheckedCell:
     """One cell of a prechecked command line: its resolved ``config``, its output
     ``directory`` (as Hydra will name it, relative to the working directory unless ``out``
-    is absolute; None if only the job can name it) and its ``overrides``."""
+    is absolute; None if only the job can name it), its ``overrides``, and for an optuna
+    sweep the ``study`` (:mod:`pipeline.tune`)."""
 
     config: dict
     directory: Optional[str]
     overrides: tuple[str, ...]
+    study: Optional[Study] = None
 
 
 def precheck(argv: list[str]) -> list[dict]:
@@ -227,7 +231,8 @@ def precheck_cells(argv: list[str]) -> list[CheckedCell]:
     ``argv`` is what follows the program name: Hydra flags (``-m/--multirun``,
     ``-cn/--config-name``, ``-cd/--config-dir``, ...) and overrides. The config is composed
     as Hydra will (``hydra.mode`` from the config counts like ``-m``); in multirun mode the
-    sweep is expanded exactly like Hydra's basic sweeper does it — the selected
+    sweep is expanded exactly like Hydra's basic sweeper does it (the optuna sweeper's: at
+    the edges of its ranges, :func:`pipeline.tune.edge_cells`) — the selected
     experiment's ``hydra.sweeper.params`` first, then the command line (which replaces a
     parameter of the same key), cartesian product in that key order, values by
     ``sweep_string_iterator`` (so ranges and ``choice(...)`` work) — and each cell is
@@ -280,7 +285,7 @@ def precheck_cells(argv: list[str]) -> list[CheckedCell]:
                 if o.is_sweep_override():
                     raise ConfigError(o.get_key_element(), f"{o.input_line!r} is a sweep: add "
                                       "-m (--multirun), or write a list as key=[a,b]")
-            cells = [overrides]
+            cells, study = [overrides], None
         else:
             try:
                 ConfigLoaderImpl.validate_sweep_overrides_legal(parsed, RunMode.MULTIRUN, True)
@@ -297,7 +302,9 @@ def precheck_cells(argv: list[str]) -> list[CheckedCell]:
                 # with the config loader, so that glob(...) over a group expands too
                 swept = OverridesParser.create(config_loader=composer.hydra.config_loader) \
                     .parse_overrides(lines)
-                batches = BasicSweeper.split_arguments(swept, None)[0]
+                study = study_of(base.hydra) if is_optuna(base.hydra) else None
+                batches = (edge_cells(swept) if study is not None
+                           else BasicSweeper.split_arguments(swept, None)[0])
             except HydraException as exc:
                 raise ConfigError("hydra.sweeper.params", str(exc).splitlines()[0]) from None
             hydra_overrides = list(base.hydra.overrides.hydra)
@@ -333,7 +340,11 @@ def precheck_cells(argv: list[str]) -> list[CheckedCell]:
             _set_job(cfg, parsed_cell)
             try:
                 config = resolve(cfg)
-                results.append(CheckedCell(config, _cell_directory(cfg, multirun), tuple(cell)))
+                if study is not None:  # the study names the trials' cells as it goes
+                    results.append(CheckedCell(config, None, tuple(cell), study))
+                else:
+                    results.append(CheckedCell(config, _cell_directory(cfg, multirun),
+                                               tuple(cell)))
             except ConfigError as err:
                 raise ConfigError(err.key, err.rule, cell) from None
         return results
