@@ -81,19 +81,21 @@ def study_of(hydra_node) -> Study:
 def edge_cells(swept) -> list[list[str]]:
     """The cells the precheck checks for an optuna sweep: every searched parameter at each of
     its edge values (``interval(a, b)``: a and b; ``choice``/``range``: every value), the
-    others at their first; fixed parameters as given. ``swept``: parsed Hydra overrides."""
+    others at their first; fixed parameters as given. ``swept``: parsed Hydra overrides, the
+    sweeper's params then the command line's (a later one of the same key replaces it, as
+    in the sweeper)."""
     from hydra.core.override_parser.types import IntervalSweep
 
-    values: list[tuple[str, list[str]]] = []
+    by_key: dict[str, list[str]] = {}  # a later override of the same key replaces it
     for o in swept:
         key = o.get_key_element()
         if not o.is_sweep_override():
-            values.append((key, [o.get_value_element_as_str()]))
+            by_key[key] = [o.get_value_element_as_str()]
         elif isinstance(o.value(), IntervalSweep):
-            v = o.value()
-            values.append((key, [repr(v.start), repr(v.end)]))
+            by_key[key] = [repr(o.value().start), repr(o.value().end)]
         else:
-            values.append((key, list(o.sweep_string_iterator())))
+            by_key[key] = list(o.sweep_string_iterator())
+    values = list(by_key.items())
     first = [f"{k}={vs[0]}" for k, vs in values]
     cells = [first]
     for i, (k, vs) in enumerate(values):

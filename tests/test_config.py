@@ -201,6 +201,21 @@ EXPERIMENTS = {
     "ci_s4": (("planner.name",), [("rig",)],
               {"scenario.name": "s4", "scenario.duration": 400.0, "scenario.window_s": 100.0,
                "planner.n_samples": 9, "planner.r_near": 10.0, "runs": 50}),
+    # the RIG study (docs/REPRODUCTION.md "RIG study"); rig_optuna: the precheck's edge cells
+    "rig_claim6": (("planner.around_vehicle", "planner.step", "planner.budget", "planner.r_near"),
+                   list(itertools.product([None, 3.0], [1.0, 4.0, 14.0], [4.0, 14.0], [4.0, 10.0])),
+                   {"scenario.name": "s2", "planner.name": "rig", "planner.n_samples": 9,
+                    "runs": 10}),
+    "rig_claim9": (("planner.bounds", "planner.replan_every"),
+                   list(itertools.product([None, [-10.0, 10.0, -10.0, 10.0]], [30, 300])),
+                   {"scenario.name": "s5", "planner.name": "rig", "planner.n_samples": 27,
+                    "runs": 6}),
+    "rig_optuna": (("planner.step", "planner.budget", "planner.around_vehicle",
+                    "planner.replan_every", "planner.prune_radius"),
+                   [(0.5, 1.0, 1.0, 5, 0.1), (4.0, 1.0, 1.0, 5, 0.1), (0.5, 8.0, 1.0, 5, 0.1),
+                    (0.5, 1.0, 8.0, 5, 0.1), (0.5, 1.0, 1.0, 100, 0.1), (0.5, 1.0, 1.0, 5, 2.0)],
+                   {"scenario.name": "s2", "planner.name": "rig", "planner.n_samples": 27,
+                    "planner.r_near": 10.0, "runs": 10}),
     "ci_s4_lsla": (("planner.name",), [("lsla",)],
                    {"scenario.name": "s4", "scenario.duration": 400.0, "scenario.window_s": 100.0,
                     "planner.l": 3, "planner.m": 3, "runs": 50}),
@@ -227,7 +242,8 @@ def test_experiment_expands_to_its_cells(name):
         p = c["planner"]
         if p["name"] == "lsla" and "planner.l" not in paths:
             assert (p["l"], p["m"], p["branch"], p["objective"]) == (3, 3, "all", "posterior")
-        if p["name"] == "rig" and name not in ("fig4_rig", "ci_s4"):
+        if p["name"] == "rig" and name not in ("fig4_rig", "ci_s4") \
+                and not name.startswith("rig_"):
             assert (p["r_near"], p["n_samples"]) == (10.0, 81)
 
 
