@@ -126,7 +126,7 @@ def test_edge_cells_cover_every_range_end():
 def test_precheck_of_the_optuna_experiment():
     cells = P.precheck_cells(["-m", "experiment=rig_optuna"])
     assert len(cells) == 6 and all(c.directory is None for c in cells)
-    assert cells[0].study == Study("sqlite:///results/rig_optuna/optuna.db", "rig_optuna", 16, 0)
+    assert cells[0].study == Study("sqlite:///results/rig_optuna/optuna.db", "rig_optuna", 12, 0)
     steps = sorted({c.config["planner"]["step"] for c in cells})
     assert steps == [0.5, 4.0]
     assert {c.config["planner"]["r_near"] for c in cells} == {10.0}

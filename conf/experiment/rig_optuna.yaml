@@ -26,7 +26,7 @@ hydra:
     direction: minimize
     study_name: rig_optuna
     storage: sqlite:///${hydra.sweep.dir}/optuna.db
-    n_trials: 16
+    n_trials: 12
     n_jobs: 1
     params:
       planner.step: interval(0.5, 4.0)
