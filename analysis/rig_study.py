@@ -70,7 +70,11 @@ def claim9(root: Path, lsla: Path) -> list[dict]:
     for cell in find_cells(root):
         if cell.resolve() == lsla.resolve():
             continue
-        c = load_cell(cell)
+        try:
+            c = load_cell(cell)
+        except CellError as exc:
+            print(f"rig_study: skipped: {exc}", file=sys.stderr)
+            continue
         if (c.config or {}).get("planner", {}).get("name") != "rig":
             continue
         rows.append(_row(str(cell.relative_to(root)), compare_cells(c, base), ORDERS["claim9"]))
