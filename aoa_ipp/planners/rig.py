@@ -56,7 +56,7 @@ from ..ukf import UKFParams
 from .lsla_kernel import HAVE_NUMBA, expand_level
 from ..registry import PlannerSpec, register_planner
 from ..schema import ParamError, Params, param, rules
-from .base import Belief, Decision, Planner, params_from_args as _params
+from .base import Belief, Decision, LookaheadUKFParams, Planner, lookahead_ukf_param, params_from_args as _params
 
 
 @dataclass
@@ -292,6 +292,7 @@ class RIGParams(Params):
         None, rules.optional(rules.positive()), unit="km",
         doc="half-width of a sampling square centred on the vehicle's estimate at each "
             "replan, used instead of the box; null = sample in the box")
+    lookahead_ukf: LookaheadUKFParams = lookahead_ukf_param()
 
     def check(self):
         b = self.bounds
