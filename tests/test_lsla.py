@@ -317,12 +317,13 @@ def test_run_alone_equals_run_in_batch(l, m, objective):
 def test_params_and_factory():
     p = LSLA(4, 7, "trace", "leaf", True)
     assert p.name == "lsla" and p.plan_points == 4
+    unset = {"lookahead_ukf": {"alpha": None, "beta": None, "kappa": None, "redraw": None}}
     assert p.params.to_dict() == {"l": 4, "m": 7, "objective": "trace", "branch": "leaf",
-                                  "predict_beacons": True}
+                                  "predict_beacons": True, **unset}
     q = make_planner("lsla", **p.params.to_dict())
     assert isinstance(q, LSLA) and q.params == p.params
     assert LSLA().params.to_dict() == {"l": 3, "m": 3, "objective": "posterior", "branch": "all",
-                                       "predict_beacons": False}
+                                       "predict_beacons": False, **unset}
 
 
 @pytest.mark.parametrize("kwargs", [
