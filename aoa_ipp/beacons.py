@@ -8,8 +8,11 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import math
+
 import numpy as np
 
+from .planners.lsla_kernel import _njit
 from .registry import BeaconSpec, register_beacons
 from .schema import ParamError, Params, param, rules
 
@@ -84,28 +87,24 @@ class RandomWaypointBeacons(Params):
         pos[0] = current
         if self.on_arrival == "bounce":
             return self._bounce(pos, vel, target, n_steps, T)
-        hop = self.speed * T
-        stopped = np.zeros(B, dtype=bool)
-        for k in range(n_steps):
-            for b in range(B):
-                if stopped[b]:
-                    continue
-                p, g, left = current[b].copy(), target[b], hop
-                d = np.hypot(*(g - p))
-                # direction of travel during this step (toward the current target)
-                vel[k, b] = self.speed * (g - p) / d if d > 0 else 0.0
-                while left > 0:
-                    d = np.hypot(*(g - p))
-                    if d <= left:
-                        p, left = g.copy(), left - d
-                        if self.on_arrival == "stop":
-                            stopped[b], left = True, 0.0
-                        else:
-                            g = self._uniform(rng, 2)
-                    else:
-                        p, left = p + (g - p) * (left / d), 0.0
-                current[b], target[b] = p, g
-            pos[k + 1] = current
+        # The walk is a float recurrence, compiled in _random_waypoint_walk. Its new targets
+        # are the stream's next uniforms in order, so they are drawn ahead in a block; a
+        # block too short reruns the walk on a longer one drawn again from the saved state,
+        # and the stream is finally left where drawing exactly the used targets leaves it.
+        start = rng.bit_generator.state
+        n_draws = 16
+        while True:
+            draws = self._uniform(rng, (n_draws, 2))
+            walked, targets = current.copy(), target.copy()
+            used = _random_waypoint_walk(pos, vel, walked, targets, draws, self.speed,
+                                         self.speed * T, self.on_arrival == "stop")
+            if used >= 0:
+                break
+            rng.bit_generator.state = start
+            n_draws *= 4
+        rng.bit_generator.state = start
+        self._uniform(rng, (used, 2))
+        current, target = walked, targets
         last = target - current
         norm = np.hypot(last[:, 0], last[:, 1])[:, None]
         vel[n_steps] = np.where(norm > 0, self.speed * last / np.where(norm > 0, norm, 1.0), 0.0)
@@ -125,6 +124,53 @@ class RandomWaypointBeacons(Params):
         pos[:] = np.where(odd, 2 * a - y, y) - h
         vel[:] = np.where(odd, -v[None], v[None])
         return pos, vel
+
+
+@_njit
+def _random_waypoint_walk(pos, vel, current, target, draws, speed, hop, stop):
+    """Random-waypoint steps k = 0..K-1 of B beacons into ``pos[1:]`` (K+1, B, 2) and
+    ``vel[:-1]`` (K+1, B, 2), from ``current`` and ``target`` (B, 2), which end as the
+    positions and targets after step K. Each step covers ``hop`` km toward the target; on
+    arrival a beacon stops (``stop``: its velocity stays as allocated, 0) or takes the next
+    row of ``draws`` (n, 2) as its new target within the same step. Returns how many rows it
+    used, or -1 when it needed more than n (then ``pos``, ``vel`` are partly written)."""
+    n_steps, B = pos.shape[0] - 1, pos.shape[1]
+    stopped = np.zeros(B, dtype=np.bool_)
+    used = 0
+    for k in range(n_steps):
+        for b in range(B):
+            if stopped[b]:
+                continue
+            px, py = current[b, 0], current[b, 1]
+            gx, gy = target[b, 0], target[b, 1]
+            left = hop
+            d = math.hypot(gx - px, gy - py)
+            # direction of travel during this step (toward the current target)
+            if d > 0:
+                vel[k, b, 0] = speed * (gx - px) / d
+                vel[k, b, 1] = speed * (gy - py) / d
+            else:
+                vel[k, b, 0] = 0.0
+                vel[k, b, 1] = 0.0
+            while left > 0:
+                d = math.hypot(gx - px, gy - py)
+                if d <= left:
+                    px, py, left = gx, gy, left - d
+                    if stop:
+                        stopped[b] = True
+                        left = 0.0
+                    else:
+                        if used == draws.shape[0]:
+                            return -1
+                        gx, gy = draws[used, 0], draws[used, 1]
+                        used += 1
+                else:
+                    f = left / d
+                    px, py, left = px + (gx - px) * f, py + (gy - py) * f, 0.0
+            current[b, 0], current[b, 1] = px, py
+            target[b, 0], target[b, 1] = gx, gy
+        pos[k + 1] = current
+    return used
 
 
 def active_mask(loss: tuple[tuple[int, float], ...], n_beacons: int, t: np.ndarray):
