@@ -106,6 +106,20 @@ def batches(runs: list[int], batch_size: int) -> list[list[int]]:
     return [out[b] for b in sorted(out)]
 
 
+#: Largest batch of ``runner.batch_size: null``. A batch's simulation costs a fixed ~2 ms
+#: of Python per step plus its runs' share, so batches of tens of runs amortize it; larger
+#: ones gain little and hold a worker's whole batch back from cell.json and the progress.
+MAX_AUTO_BATCH = 50
+
+
+def batch_size_for(runner: dict, runs: int, workers: int) -> int:
+    """``runner.batch_size``, or for ``null`` the ``runs`` of a cell split evenly over
+    ``workers`` (every worker busy on one batch), at most :data:`MAX_AUTO_BATCH`."""
+    if runner.get("batch_size"):
+        return int(runner["batch_size"])
+    return max(1, min(MAX_AUTO_BATCH, -(-int(runs) // max(1, int(workers)))))
+
+
 def _runs_text(batch: list[int]) -> str:
     return f"run {batch[0]}" if len(batch) == 1 else f"runs {batch[0]}-{batch[-1]}"
 

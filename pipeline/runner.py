@@ -23,8 +23,8 @@ from pathlib import Path
 
 from pipeline.cell import (CELL_FILE, new_record, plan_cell, run_status, timestamp,
                            write_json_atomic)
-from pipeline.execution import (FAULT_ENV, ExecutorHandle, batches, check_runner, execute,
-                                executor_key, parse_faults)
+from pipeline.execution import (FAULT_ENV, ExecutorHandle, batch_size_for, batches, check_runner,
+                                execute, executor_key, parse_faults)
 from pipeline.progress import Progress
 from pipeline.provenance import code_hash
 
@@ -148,7 +148,7 @@ def run_cell(config: dict, cell_dir: str | os.PathLike, *, session: Session | No
     interrupted = True
     try:
         if plan.todo:
-            batch_size = int(runner.get("batch_size") or 10)
+            batch_size = batch_size_for(runner, runs, handle.workers)
             for res in execute(handle, config, cell, batches(plan.todo, batch_size), progress,
                                code_hash=code):
                 status.update(res)

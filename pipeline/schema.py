@@ -56,8 +56,10 @@ class RunnerParams(Params):
                                 doc="worker processes; null = the number of cores")
     address: str | None = param(None, doc="Dask scheduler address (required with kind=dask); "
                                 "the runner never starts a cluster")
-    batch_size: int = param(10, rules.at_least(1), unit="runs",
-                            doc="consecutive runs simulated in one vectorized call")
+    batch_size: int | None = param(None, rules.optional(rules.at_least(1)), unit="runs",
+                                   doc="consecutive runs simulated in one vectorized call; "
+                                   "null = the cell's runs split evenly over the workers, "
+                                   "at most 50")
     progress: str = param("auto", rules.one_of("auto", "bar", "log", "none"),
                           doc="progress bar on a terminal (auto), bar, log lines, or none")
     log_every_s: float = param(10.0, rules.positive(), unit="s",

@@ -141,7 +141,7 @@ def test_planner_defaults_are_the_science_defaults(hydra_conf):
 
 
 def test_runner_defaults(hydra_conf):
-    assert composed([])["runner"] == dict(kind="local", workers=None, address=None, batch_size=10,
+    assert composed([])["runner"] == dict(kind="local", workers=None, address=None, batch_size=None,
                                           progress="auto", log_every_s=10.0)
     assert composed(["runner=dask", "runner.address=tcp://127.0.0.1:8786"])["runner"]["kind"] == "dask"
 

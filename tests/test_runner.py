@@ -18,7 +18,8 @@ from aoa_ipp.simulate import simulate
 from pipeline.build import build_estimator, build_planner, build_scenario, config_hash
 from pipeline.cell import (CELL_FORMAT, CellConflict, CodeChanged, plan_cell,
                            write_json_atomic)
-from pipeline.execution import FAULT_ENV, MP_START_METHOD, batches, check_runner, parse_faults
+from pipeline.execution import (FAULT_ENV, MAX_AUTO_BATCH, MP_START_METHOD, batch_size_for, batches,
+                                check_runner, parse_faults)
 from pipeline.log_format import TIMING_FIELDS, run_file_name
 from pipeline.log_reader import read_run, step_messages_equal
 from pipeline.log_writer import write_run
@@ -73,6 +74,17 @@ def test_batches_are_aligned_blocks_of_consecutive_runs(size):
         assert all(len(b) <= size for b in got)
     with pytest.raises(ValueError, match="runner.batch_size"):
         batches([0], 0)
+
+
+@pytest.mark.parametrize("runs, workers, expected", [
+    (100, 2, 50), (101, 2, 50), (100, 4, 25), (7, 2, 4), (1, 8, 1), (1000, 2, MAX_AUTO_BATCH)])
+def test_default_batch_size_splits_a_cell_over_the_workers(runs, workers, expected):
+    size = batch_size_for({"batch_size": None}, runs, workers)
+    assert size == expected
+    n_batches = len(batches(list(range(runs)), size))
+    assert n_batches >= min(workers, runs)  # no worker is left idle by the split ...
+    assert n_batches <= max(workers, -(-runs // MAX_AUTO_BATCH))  # ... nor given many small ones
+    assert batch_size_for({"batch_size": 3}, runs, workers) == 3  # a setting is kept
 
 
 def test_run_file_names_agree_with_the_log_module():
