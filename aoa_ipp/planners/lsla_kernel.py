@@ -53,6 +53,12 @@ def _wrap(a):
 
 
 @_njit
+def _same(a, b):
+    """a and b are the same float (zeros of the same sign; NaN is never the same)."""
+    return a == b and (a != 0.0 or math.copysign(1.0, a) == math.copysign(1.0, b))
+
+
+@_njit
 def _chol3(s, A, L):
     """Lower Cholesky factor of s*A (3x3) into L; False if not positive definite."""
     a00 = s * A[0, 0]
@@ -237,8 +243,21 @@ def _expand(mean, cov, omegas, beacons, heard, parents_per_run,
             for bb in range(B):
                 bx = beacons[run, bb, 0]
                 by = beacons[run, bb, 1]
-                for s in range(7):
-                    Z[s, bb] = _wrap(math.atan2(by - upts[s, 1], bx - upts[s, 0]) - upts[s, 2])
+                dx0 = bx - upts[0, 0]
+                dy0 = by - upts[0, 1]
+                h0 = math.atan2(dy0, dx0)
+                Z[0, bb] = _wrap(h0 - upts[0, 2])
+                for s in range(1, 7):
+                    dx = bx - upts[s, 0]
+                    dy = by - upts[s, 1]
+                    # Redrawn sigma points 3 and 6 differ from the mean in phi only (the
+                    # Cholesky factor's last column is (0, 0, l22)): the same atan2 input,
+                    # hence the same bearing, computed once.
+                    if _same(dx, dx0) and _same(dy, dy0):
+                        h = h0
+                    else:
+                        h = math.atan2(dy, dx)
+                    Z[s, bb] = _wrap(h - upts[s, 2])
                 acc = 0.0
                 for s in range(7):
                     acc += _wrap(Z[s, bb] - Z[0, bb]) * wm[s]
