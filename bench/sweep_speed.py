@@ -83,8 +83,9 @@ def _run_child(tree: Path, cell: int, runs: int, batch_size: int, out: Path) -> 
     return res
 
 
-def measure(runs: int, repeats: int, baseline: str, new: str | None = None) -> dict:
-    import numpy as np
+def measure(runs: int, repeats: int, baseline: str, new: str | None = None, report=None) -> dict:
+    """The measurement; ``report(result)`` is called with the summary so far after every
+    cell (a long measurement interrupted still leaves its complete cells)."""
     from pipeline.execution import batch_size_for
 
     new_batch = min(runs, batch_size_for({"batch_size": None}, SWEEP_RUNS, WORKERS))
@@ -107,36 +108,50 @@ def measure(runs: int, repeats: int, baseline: str, new: str | None = None) -> d
                 print(f"  cell l={o['l']} m={o['m']}: old {1e3 * o['cpu_s'] / runs:.1f} ms/run, "
                       f"new {1e3 * n['cpu_s'] / runs:.1f} ms/run (x{o['cpu_s'] / n['cpu_s']:.2f})",
                       flush=True)
+                result = summarize(per_cell, runs, rep + 1 if cell == 19 else rep, batch)
+                result.update(baseline_commit=baseline, new_commit=new or "working tree")
+                if report is not None:
+                    report(result)
+    return result
+
+
+def summarize(per_cell: dict, runs: int, repeats: int, batch: dict) -> dict:
+    """Medians and spreads over the complete repeats (all 20 cells); per-cell rows of all."""
+    import numpy as np
 
     def sweep_cpu_per_run(name, rep):
         """CPU seconds per run of the sweep: the 20 cells' CPU over their runs."""
         return sum(per_cell[name][c][rep]["cpu_s"] for c in range(20)) / (20 * runs)
 
+    done = sorted(per_cell["new"])
     totals = {name: [sweep_cpu_per_run(name, r) for r in range(repeats)] for name in ("old", "new")}
     ratios = [o / n for o, n in zip(totals["old"], totals["new"])]
-    cell_ratios = [per_cell["old"][c][r]["cpu_s"] / per_cell["new"][c][r]["cpu_s"]
-                   for c in range(20) for r in range(repeats)]
+    cell_ratios = [o["cpu_s"] / n["cpu_s"] for c in done
+                   for o, n in zip(per_cell["old"][c], per_cell["new"][c])]
 
     def spread(xs):
+        if not xs:
+            return None
         q25, q50, q75 = np.percentile(xs, [25, 50, 75])
         return {"median": float(q50), "p25": float(q25), "p75": float(q75), "n": len(xs)}
 
-    write_share = {name: sum(per_cell[name][c][r]["write_wall_s"] for c in range(20) for r in range(repeats))
-                   / sum(per_cell[name][c][r]["wall_s"] for c in range(20) for r in range(repeats))
-                   for name in ("old", "new")}
-    new_cpu = float(np.median(totals["new"]))
+    rows = [(c, r) for c in done for r in range(len(per_cell["new"][c]))]
+    write_share = {name: sum(per_cell[name][c][r]["write_wall_s"] for c, r in rows)
+                   / sum(per_cell[name][c][r]["wall_s"] for c, r in rows) for name in ("old", "new")}
+    new_cpu = float(np.median(totals["new"])) if repeats else None
     return {
         "measured": time.strftime("%Y-%m-%dT%H:%M:%S%z"), "load_average": os.getloadavg(),
-        "baseline_commit": baseline, "new_commit": new or "working tree", "runs_per_cell": runs, "cells": 20, "repeats": repeats,
+        "runs_per_cell": runs, "cells_measured": len(done), "complete_repeats": repeats,
         "batch_size": batch,
         "cpu_s_per_run": {name: spread(v) for name, v in totals.items()},
         "speedup_cpu": spread(ratios), "speedup_cpu_per_cell": spread(cell_ratios),
         "writing_share_of_worker_time": write_share,
         "per_cell": {name: [{k: per_cell[name][c][r][k] for k in ("l", "m", "cpu_s", "wall_s",
                                                                      "simulate_wall_s", "write_wall_s")}
-                            for c in range(20) for r in range(repeats)] for name in ("old", "new")},
+                            for c, r in rows] for name in ("old", "new")},
         # make sweep REPS=10: 20 000 runs on 2 cores, simulation and writing only
-        "projected_reps10_simulation_s_on_2_cores": 20 * SWEEP_RUNS * 10 * new_cpu / WORKERS,
+        "projected_reps10_simulation_s_on_2_cores":
+            None if new_cpu is None else 20 * SWEEP_RUNS * 10 * new_cpu / WORKERS,
     }
 
 
@@ -156,10 +171,13 @@ def main(argv=None):
         return _child(args)  # --out is then the child's scratch directory
     print(f"sweep_speed: runs 0-{args.runs - 1} of the 20 table2_3 cells, old ({args.baseline}) "
           f"and new side by side, {args.repeats} repeat(s)", flush=True)
-    result = measure(args.runs, args.repeats, args.baseline, args.new)
-    data = json.loads(args.out.read_text()) if args.out.is_file() else {}
-    data["sweep_speed"] = result
-    args.out.write_text(json.dumps(data, indent=2))
+
+    def report(result):
+        data = json.loads(args.out.read_text()) if args.out.is_file() else {}
+        data["sweep_speed"] = result
+        args.out.write_text(json.dumps(data, indent=2))
+
+    result = measure(args.runs, args.repeats, args.baseline, args.new, report)
     c = result["cpu_s_per_run"]
     print(f"sweep_speed: CPU per run old {1e3 * c['old']['median']:.1f} ms, new "
           f"{1e3 * c['new']['median']:.1f} ms: x{result['speedup_cpu']['median']:.2f}; "

@@ -9,11 +9,13 @@ from __future__ import annotations
 
 import json
 import math
+import struct
 from collections.abc import Iterable, Mapping
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+from mcap.records import MessageIndex
 from mcap.well_known import MessageEncoding
 from mcap.writer import CompressionType, Writer
 
@@ -78,6 +80,58 @@ def _time_ns(t: float) -> int:
 def _yaw_quaternion(yaw: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """(z, w) of the unit quaternion of a rotation by ``yaw`` about z."""
     return np.sin(0.5 * yaw), np.cos(0.5 * yaw)
+
+
+#: A Message record's opcode (0x05), record length, channel id, sequence, log time and
+#: publish time (MCAP spec; little-endian), followed by the message data.
+_MESSAGE_RECORD = struct.Struct("<BQHIQQ")
+
+
+def _message_adder(writer: Writer):
+    """``add(channel_id, time_ns, sequence, data)``: what ``writer.add_message(channel_id,
+    log_time=time_ns, data, publish_time=time_ns, sequence)`` does to a chunked mcap 1.x
+    Writer — the same statistics, message index entries, Message record bytes and chunk
+    boundaries — without its per-message record object, six ``struct.pack`` calls and seek
+    (most of the cost of writing 2004 small messages per run). Where the Writer's internals
+    are not those of mcap 1.x it is ``writer.add_message`` itself."""
+    try:
+        stats = writer._Writer__statistics
+        builder = writer._Writer__chunk_builder
+        finalize = writer._Writer__finalize_chunk
+        chunk_size = writer._Writer__chunk_size
+        records = builder.record_writer
+        indices, counts = builder.message_indices, stats.channel_message_counts
+        records._buffer.tell()
+    except AttributeError:
+        return lambda ch, ns, seq, data: writer.add_message(
+            channel_id=ch, log_time=ns, data=data, publish_time=ns, sequence=seq)
+    pack = _MESSAGE_RECORD.pack
+
+    def add(ch: int, ns: int, seq: int, data: bytes) -> None:
+        if stats.message_count == 0:
+            stats.message_start_time = ns
+        else:
+            stats.message_start_time = min(ns, stats.message_start_time)
+        stats.message_end_time = max(ns, stats.message_end_time)
+        counts[ch] += 1
+        stats.message_count += 1
+        if builder.num_messages == 0:
+            builder.message_start_time = ns
+        else:
+            builder.message_start_time = min(builder.message_start_time, ns)
+        builder.message_end_time = max(builder.message_end_time, ns)
+        buffer = records._buffer  # a new one after each chunk
+        index = indices.get(ch)
+        if not index:
+            index = indices[ch] = MessageIndex(channel_id=ch, records=[])
+        index.records.append((ns, buffer.tell()))
+        builder.num_messages += 1
+        buffer.write(pack(0x05, 22 + len(data), ch, seq, ns, ns))
+        buffer.write(data)
+        if buffer.tell() > chunk_size:
+            finalize()
+
+    return add
 
 
 def write_run(path, arrays: Mapping[str, Any], *, config: Mapping, seed: int, run_index: int,
@@ -153,12 +207,11 @@ def write_run(path, arrays: Mapping[str, Any], *, config: Mapping, seed: int, ru
             # A failed run's poses turn NaN after the fault: viewers get no pose then.
             pose_ok = np.stack([np.isfinite(a["truth"]).all(axis=1),
                                 np.isfinite(a["estimate"]).all(axis=1)], axis=1).tolist()
-        add = writer.add_message
+        add = _message_adder(writer)
         for k in range(n):
             ns = times[k]
             step = Step(k=k, **{name: col[k] for name, col in cols.items()})
-            add(channel_id=step_ch, log_time=ns, publish_time=ns, sequence=k,
-                data=step.SerializeToString())
+            add(step_ch, ns, k, step.SerializeToString())
             if not extras:
                 continue
             stamp = {"seconds": ns // 1_000_000_000, "nanos": ns % 1_000_000_000}
@@ -170,13 +223,11 @@ def write_run(path, arrays: Mapping[str, Any], *, config: Mapping, seed: int, ru
                 msg = PoseInFrame(timestamp=stamp, frame_id=FRAME_ID, pose={
                     "position": {"x": x, "y": y, "z": 0.0},
                     "orientation": {"x": 0.0, "y": 0.0, "z": qz[k], "w": qw[k]}})
-                add(channel_id=channel_id, log_time=ns, publish_time=ns, sequence=k,
-                    data=msg.SerializeToString())
+                add(channel_id, ns, k, msg.SerializeToString())
             msg = PosesInFrame(timestamp=stamp, frame_id=FRAME_ID, poses=[
                 {"position": {"x": bx, "y": by, "z": 0.0}, "orientation": {"w": 1.0}}
                 for bx, by in beacon_xy[k]])
-            add(channel_id=beacons_ch, log_time=ns, publish_time=ns, sequence=k,
-                data=msg.SerializeToString())
+            add(beacons_ch, ns, k, msg.SerializeToString())
         writer.finish()
     return path
 
