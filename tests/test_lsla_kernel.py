@@ -113,3 +113,49 @@ def test_per_parent_turn_rates_equal_shared_ones():
                            heard[i // 4:i // 4 + 1], 1, *args)
         for a, b in zip(got, one):
             assert np.array_equal(a[i:i + 1], b, equal_nan=True)
+
+
+def every_bearing_kernel():
+    """The kernel as it was before the shared-bearing shortcut: an atan2 for every sigma
+    point and beacon (this module's source with the shortcut's condition made false),
+    compiled as the kernel is."""
+    import inspect
+    import types
+
+    from aoa_ipp.planners import lsla_kernel
+
+    source = inspect.getsource(lsla_kernel)
+    shortcut = "if _same(dx, dx0) and _same(dy, dy0):"
+    assert source.count(shortcut) == 1
+    module = types.ModuleType("lsla_kernel_every_bearing")
+    module.__file__ = "<every-bearing kernel>"
+    exec(compile(source.replace(shortcut, "if False:").replace("cache=True", "cache=False"),
+                 module.__file__, "exec"), module.__dict__)
+    return module.expand_level
+
+
+@pytest.mark.parametrize("redraw", [True, False])
+def test_shared_bearings_change_no_bit(redraw):
+    """Bit for bit the kernel that computes every bearing, on random beliefs and on beacons
+    placed exactly at a child's predicted x or y (a zero atan2 argument, signed zeros),
+    with every combination of stored covariances and updates."""
+    model, ukf = ModelParams(), U.UKFParams(redraw=redraw)
+    old = every_bearing_kernel()
+    rng = np.random.default_rng(7 + redraw)
+    omegas = np.linspace(-model.omega_max, model.omega_max, 5)
+    mean, cov, beacons, heard = random_case(rng, runs=4, per_run=6, n_beacons=3)
+    predicted = kernel(mean, cov, omegas, beacons, heard, 6, model, ukf, need_update=False)[0]
+    beacons[0, 0, 0] = predicted[0, 2, 0]   # run 0's beacon 0 at a child's x ...
+    beacons[1, 1, 1] = predicted[6, 4, 1]   # ... run 1's beacon 1 at a child's y
+    beacons[2, 2] = predicted[12, 0, :2]    # ... run 2's beacon 2 on a child
+    beacons[3, 0] = -0.0
+    mean[18, :2] = -0.0                     # a parent at (-0, -0) under a beacon at (-0, -0)
+    wm, wc = ukf.weights
+    for need_update in (True, False):
+        for store_cov in (True, False):
+            args = (mean, cov, omegas, beacons, heard, 6, model.V, model.T,
+                    np.diag(model.Q).copy(), model.sigma2, model.sigma2_min, wm, wc, ukf.lam,
+                    ukf.redraw, need_update, store_cov)
+            for got, want in zip(expand_level(*args), old(*args)):
+                assert got.tobytes() == want.tobytes()
+    assert np.isfinite(kernel(mean, cov, omegas, beacons, heard, 6, model, ukf)[5]).any()
