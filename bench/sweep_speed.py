@@ -34,30 +34,35 @@ SWEEP_RUNS = 100  # runs per cell of the sweep whose batching is reproduced
 WORKERS = 2
 
 
-def _child(args) -> None:
-    """One cell of one code tree (the tree on sys.path): print its CPU seconds as JSON."""
+def _child() -> None:
+    """Serve cells of the code tree on sys.path: read ``cell runs batch_size out`` lines on
+    stdin, answer each with one JSON line (its process CPU seconds and more)."""
+    import aoa_ipp
     from pipeline.execution import run_batch
     from pipeline.precheck import precheck
 
-    configs = precheck(["-m", "experiment=table2_3", f"runs={SWEEP_RUNS}"])
-    config = configs[args.cell]
-    out = Path(args.out)
-    run_batch(config, str(out / "warmup"), [SWEEP_RUNS - 1])  # untimed: imports, numba cache
-    runs = list(range(args.runs))
-    size = args.batch_size
-    t0, w0 = time.process_time(), time.perf_counter()
-    sim = write = 0.0
-    for start in range(0, len(runs), size):
-        for _, st in run_batch(config, str(out / "cell"), runs[start:start + size]):
-            assert st["status"] == "ok", st
-            sim += st["simulate_s"]
-            write += st["write_s"]
-    cpu, wall = time.process_time() - t0, time.perf_counter() - w0
-    import aoa_ipp
-
-    print(json.dumps({"cell": args.cell, "l": config["planner"]["l"], "m": config["planner"]["m"],
-                      "cpu_s": cpu, "wall_s": wall, "simulate_wall_s": sim, "write_wall_s": write,
-                      "package": str(Path(aoa_ipp.__file__).parent)}))
+    overrides = json.loads(sys.stdin.readline())
+    configs = precheck(["-m", "experiment=table2_3", f"runs={SWEEP_RUNS}", *overrides])
+    warm = set()
+    for line in sys.stdin:
+        cell, runs, size, out = line.split()
+        cell, runs, size, out = int(cell), int(runs), int(size), Path(out)
+        config = configs[cell]
+        if cell not in warm:  # untimed: the planner's numba kernels for this m, caches
+            run_batch(config, str(out / "warmup"), [SWEEP_RUNS - 1])
+            warm.add(cell)
+        t0, w0 = time.process_time(), time.perf_counter()
+        sim = write = 0.0
+        for start in range(0, runs, size):
+            for _, st in run_batch(config, str(out / "cell"), list(range(start, min(runs, start + size)))):
+                assert st["status"] == "ok", st
+                sim += st["simulate_s"]
+                write += st["write_s"]
+        cpu, wall = time.process_time() - t0, time.perf_counter() - w0
+        print(json.dumps({"cell": cell, "l": config["planner"]["l"], "m": config["planner"]["m"],
+                          "cpu_s": cpu, "wall_s": wall, "simulate_wall_s": sim,
+                          "write_wall_s": write, "package": str(Path(aoa_ipp.__file__).parent)}),
+              flush=True)
 
 
 def _unpack(ref: str, into: Path, name: str) -> Path:
@@ -69,21 +74,36 @@ def _unpack(ref: str, into: Path, name: str) -> Path:
     return tree
 
 
-def _run_child(tree: Path, cell: int, runs: int, batch_size: int, out: Path) -> dict:
-    env = dict(os.environ, PYTHONPATH=str(tree), OMP_NUM_THREADS="1",
-               OPENBLAS_NUM_THREADS="1", MKL_NUM_THREADS="1")
-    proc = subprocess.run([sys.executable, str(Path(__file__).resolve()), "--child",
-                           "--cell", str(cell), "--runs", str(runs), "--batch-size", str(batch_size),
-                           "--out", str(out)], env=env, cwd=tree, capture_output=True, text=True)
-    if proc.returncode != 0:
-        raise SystemExit(f"sweep_speed: child failed ({tree}, cell {cell}):\n{proc.stderr[-3000:]}")
-    res = json.loads(proc.stdout.strip().splitlines()[-1])
-    if Path(res["package"]).resolve() != (tree / "aoa_ipp").resolve():
-        raise SystemExit(f"sweep_speed: child imported {res['package']}, not {tree}")
-    return res
+class _Child:
+    """A child process serving the cells of one code tree (:func:`_child`)."""
+
+    def __init__(self, tree: Path, overrides: list[str]):
+        env = dict(os.environ, PYTHONPATH=str(tree), OMP_NUM_THREADS="1",
+                   OPENBLAS_NUM_THREADS="1", MKL_NUM_THREADS="1")
+        self.tree = tree
+        self.proc = subprocess.Popen([sys.executable, str(Path(__file__).resolve()), "--child"],
+                                     env=env, cwd=tree, stdin=subprocess.PIPE,
+                                     stdout=subprocess.PIPE, text=True)
+        self.proc.stdin.write(json.dumps(overrides) + "\n")
+
+    def cell(self, cell: int, runs: int, batch_size: int, out: Path) -> dict:
+        self.proc.stdin.write(f"{cell} {runs} {batch_size} {out}\n")
+        self.proc.stdin.flush()
+        line = self.proc.stdout.readline()
+        if not line:
+            raise SystemExit(f"sweep_speed: the child of {self.tree} died at cell {cell}")
+        res = json.loads(line)
+        if Path(res["package"]).resolve() != (self.tree / "aoa_ipp").resolve():
+            raise SystemExit(f"sweep_speed: child imported {res['package']}, not {self.tree}")
+        return res
+
+    def close(self):
+        self.proc.stdin.close()
+        self.proc.wait()
 
 
-def measure(runs: int, repeats: int, baseline: str, new: str | None = None, report=None) -> dict:
+def measure(runs: int, repeats: int, baseline: str, new: str | None = None, report=None,
+            overrides: tuple[str, ...] = ()) -> dict:
     """The measurement; ``report(result)`` is called with the summary so far after every
     cell (a long measurement interrupted still leaves its complete cells)."""
     from pipeline.execution import batch_size_for
@@ -96,12 +116,13 @@ def measure(runs: int, repeats: int, baseline: str, new: str | None = None, repo
                  "new": ROOT if new is None else _unpack(new, tmp, "new")}
         batch = {"old": old_batch, "new": new_batch}
         per_cell = {"old": {}, "new": {}}
+        children = {name: _Child(tree, list(overrides)) for name, tree in trees.items()}
         for rep in range(repeats):
             for cell in range(20):
                 order = ("old", "new") if (cell + rep) % 2 == 0 else ("new", "old")
                 for name in order:
                     out = tmp / f"{name}-{rep}-{cell}"
-                    res = _run_child(trees[name], cell, runs, batch[name], out)
+                    res = children[name].cell(cell, runs, batch[name], out)
                     per_cell[name].setdefault(cell, []).append(res)
                     subprocess.run(["rm", "-rf", str(out)], check=True)
                 o, n = per_cell["old"][cell][-1], per_cell["new"][cell][-1]
@@ -109,9 +130,12 @@ def measure(runs: int, repeats: int, baseline: str, new: str | None = None, repo
                       f"new {1e3 * n['cpu_s'] / runs:.1f} ms/run (x{o['cpu_s'] / n['cpu_s']:.2f})",
                       flush=True)
                 result = summarize(per_cell, runs, rep + 1 if cell == 19 else rep, batch)
-                result.update(baseline_commit=baseline, new_commit=new or "working tree")
+                result.update(baseline_commit=baseline, new_commit=new or "working tree",
+                              overrides=list(overrides))
                 if report is not None:
                     report(result)
+        for child in children.values():
+            child.close()
     return result
 
 
@@ -163,21 +187,22 @@ def main(argv=None):
     ap.add_argument("--new", default=None, help="git commit of the new code (default: this "
                     "working tree)")
     ap.add_argument("--out", type=Path, default=ROOT / "bench" / "results" / "bench.json")
+    ap.add_argument("overrides", nargs="*", help="aoa-run overrides of every cell, e.g. "
+                    "scenario.duration=100 scenario.window_s=50 (a shorter run: a fraction of "
+                    "each run's steps)")
     ap.add_argument("--child", action="store_true", help=argparse.SUPPRESS)
-    ap.add_argument("--cell", type=int, help=argparse.SUPPRESS)
-    ap.add_argument("--batch-size", type=int, help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
     if args.child:
-        return _child(args)  # --out is then the child's scratch directory
-    print(f"sweep_speed: runs 0-{args.runs - 1} of the 20 table2_3 cells, old ({args.baseline}) "
-          f"and new side by side, {args.repeats} repeat(s)", flush=True)
+        return _child()
+    print(f"sweep_speed: runs 0-{args.runs - 1} of the 20 table2_3 cells {' '.join(args.overrides)}, "
+          f"old ({args.baseline}) and new side by side, {args.repeats} repeat(s)", flush=True)
 
     def report(result):
         data = json.loads(args.out.read_text()) if args.out.is_file() else {}
         data["sweep_speed"] = result
         args.out.write_text(json.dumps(data, indent=2))
 
-    result = measure(args.runs, args.repeats, args.baseline, args.new, report)
+    result = measure(args.runs, args.repeats, args.baseline, args.new, report, tuple(args.overrides))
     c = result["cpu_s_per_run"]
     print(f"sweep_speed: CPU per run old {1e3 * c['old']['median']:.1f} ms, new "
           f"{1e3 * c['new']['median']:.1f} ms: x{result['speedup_cpu']['median']:.2f}; "
