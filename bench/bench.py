@@ -9,6 +9,8 @@ reported with each median.
     python bench/bench.py                 # everything, the sweep with 100 runs
     python bench/bench.py --sweep-runs 10 # a smaller sweep
     python bench/bench.py --skip-sweep    # decision timings only (a few minutes)
+    python bench/bench.py --speed-runs 0  # without the old-vs-new sweep CPU comparison
+                                          # (bench/sweep_speed.py, runs 0-49 of every cell)
     python bench/bench.py --only deep     # only the deep planners (tree, cem), merged into
                                           # the existing bench.json
 """
@@ -290,6 +292,8 @@ def main(argv=None):
     ap.add_argument("--out", type=Path, default=ROOT / "bench" / "results")
     ap.add_argument("--sweep-runs", type=int, default=100)
     ap.add_argument("--skip-sweep", action="store_true")
+    ap.add_argument("--speed-runs", type=int, default=50,
+                    help="runs per cell of the old-vs-new CPU comparison (bench/sweep_speed.py); 0: skip")
     ap.add_argument("--workdir", type=Path, default=None, help="where the sweep is written (default: a temp dir)")
     ap.add_argument("--only", choices=("deep",), default=None,
                     help="run only this section and merge it into the existing bench.json")
@@ -329,6 +333,11 @@ def main(argv=None):
         finally:
             if args.workdir is None:
                 shutil.rmtree(workdir, ignore_errors=True)
+    if args.speed_runs:
+        import sweep_speed
+
+        print(f"bench: sweep CPU per run, old ({sweep_speed.BASELINE}) and new side by side", flush=True)
+        result["sweep_speed"] = sweep_speed.measure(args.speed_runs, 1, sweep_speed.BASELINE)
     result["finished"] = time.strftime("%Y-%m-%dT%H:%M:%S%z")
     path = args.out / "bench.json"
     path.write_text(json.dumps(result, indent=2))

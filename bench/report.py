@@ -41,6 +41,17 @@ def markdown(result: dict) -> str:
         peak = max(sw["peak_rss_run_bytes"], sw["peak_rss_analysis_bytes"]) / 2**30
         lines.append(f"| peak memory (RSS of all processes) | <= 2 GiB | {peak:.2f} GiB | "
                      f"{'met' if peak <= 2 else 'missed'} |")
+    sp = result.get("sweep_speed")
+    if sp and sp.get("cpu_s_per_run", {}).get("new"):
+        c, x = sp["cpu_s_per_run"], sp["speedup_cpu"]
+        fraction = f"runs 0-{sp['runs_per_cell'] - 1} of each cell" + (
+            f", {' '.join(sp['overrides'])}" if sp.get("overrides") else "")
+        lines.append(f"| sweep CPU per run, old ({sp['baseline_commit']}, batches of "
+                     f"{sp['batch_size']['old']}) vs new (batches of {sp['batch_size']['new']}); "
+                     f"{fraction} | >= 2x | {1e3 * c['old']['median']:.1f} ms -> "
+                     f"{1e3 * c['new']['median']:.1f} ms: {x['median']:.2f}x (cells "
+                     f"{sp['speedup_cpu_per_cell']['p25']:.2f}x-{sp['speedup_cpu_per_cell']['p75']:.2f}x) | "
+                     f"{'met' if x['median'] >= 2 else 'missed'} |")
     for r in (result.get("deep") or {}).get("rows", []):
         if r["planner"] == "lsla":
             continue
