@@ -52,6 +52,12 @@ def markdown(result: dict) -> str:
                      f"{1e3 * c['new']['median']:.1f} ms: {x['median']:.2f}x (cells "
                      f"{sp['speedup_cpu_per_cell']['p25']:.2f}x-{sp['speedup_cpu_per_cell']['p75']:.2f}x) | "
                      f"{'met' if x['median'] >= 2 else 'missed'} |")
+        proj = sp.get("projected_reps10_simulation_s_on_2_cores")
+        if isinstance(proj, dict):
+            lines.append(f"| `make sweep REPS=10` simulation + writing on 2 cores, projected from "
+                         f"the new CPU per run (this load) | <= 15 min | {proj['new'] / 60:.1f} min "
+                         f"(old {proj['old'] / 60:.1f} min), analysis not included | "
+                         f"{'met' if proj['new'] <= 900 else 'missed'} |")
     for r in (result.get("deep") or {}).get("rows", []):
         if r["planner"] == "lsla":
             continue

@@ -132,6 +132,7 @@ def measure(runs: int, repeats: int, baseline: str, new: str | None = None, repo
                 result = summarize(per_cell, runs, rep + 1 if cell == 19 else rep, batch)
                 result.update(baseline_commit=baseline, new_commit=new or "working tree",
                               overrides=list(overrides))
+                result = project(result)
                 if report is not None:
                     report(result)
         for child in children.values():
@@ -162,7 +163,6 @@ def summarize(per_cell: dict, runs: int, repeats: int, batch: dict) -> dict:
     rows = [(c, r) for c in done for r in range(len(per_cell["new"][c]))]
     write_share = {name: sum(per_cell[name][c][r]["write_wall_s"] for c, r in rows)
                    / sum(per_cell[name][c][r]["wall_s"] for c, r in rows) for name in ("old", "new")}
-    new_cpu = float(np.median(totals["new"])) if repeats else None
     return {
         "measured": time.strftime("%Y-%m-%dT%H:%M:%S%z"), "load_average": os.getloadavg(),
         "runs_per_cell": runs, "cells_measured": len(done), "complete_repeats": repeats,
@@ -173,10 +173,30 @@ def summarize(per_cell: dict, runs: int, repeats: int, batch: dict) -> dict:
         "per_cell": {name: [{k: per_cell[name][c][r][k] for k in ("l", "m", "cpu_s", "wall_s",
                                                                      "simulate_wall_s", "write_wall_s")}
                             for c, r in rows] for name in ("old", "new")},
-        # make sweep REPS=10: 20 000 runs on 2 cores, simulation and writing only
-        "projected_reps10_simulation_s_on_2_cores":
-            None if new_cpu is None else 20 * SWEEP_RUNS * 10 * new_cpu / WORKERS,
     }
+
+
+def project(result: dict) -> dict:
+    """``make sweep REPS=10`` (20 000 runs of the full scenario on 2 cores, simulation and
+    writing): the new CPU per run, scaled by the full run's steps over the measured ones when
+    ``scenario.duration`` was shortened (per-step costs dominate a run's)."""
+    from aoa_ipp.simulate import ScenarioParams
+
+    full = ScenarioParams().duration
+    measured = full
+    for item in result.get("overrides", []):
+        key, _, value = item.partition("=")
+        if key == "scenario.duration":
+            measured = float(value)
+    cpu = result["cpu_s_per_run"]
+    if not cpu.get("new"):
+        return result
+    scale = full / measured
+    result["full_run_scale"] = scale
+    result["projected_cpu_s_per_full_run"] = {name: cpu[name]["median"] * scale for name in cpu}
+    result["projected_reps10_simulation_s_on_2_cores"] = {
+        name: 20 * SWEEP_RUNS * 10 * cpu[name]["median"] * scale / WORKERS for name in cpu}
+    return result
 
 
 def main(argv=None):
@@ -206,7 +226,7 @@ def main(argv=None):
     c = result["cpu_s_per_run"]
     print(f"sweep_speed: CPU per run old {1e3 * c['old']['median']:.1f} ms, new "
           f"{1e3 * c['new']['median']:.1f} ms: x{result['speedup_cpu']['median']:.2f}; "
-          f"REPS=10 simulation on 2 cores ~{result['projected_reps10_simulation_s_on_2_cores'] / 60:.1f} min; "
+          f"REPS=10 simulation on 2 cores ~{result['projected_reps10_simulation_s_on_2_cores']['new'] / 60:.1f} min; "
           f"wrote {args.out}")
 
 
