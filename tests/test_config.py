@@ -252,7 +252,7 @@ def test_experiment_expands_to_its_cells(name):
             assert_subset(scenario, c["scenario"])
         # LSLA 3x3 branch=all, RIG r_near=10 with 81 samples unless swept (docs/MODEL.md §Scenarios)
         p = c["planner"]
-        if p["name"] == "lsla" and "planner.l" not in paths:
+        if p["name"] == "lsla" and "planner.l" not in paths and "planner.l" not in fixed:
             assert (p["l"], p["m"], p["branch"], p["objective"]) == (3, 3, "all", "posterior")
         if p["name"] == "rig" and name not in ("fig4_rig", "ci_s4") \
                 and not name.startswith("rig_"):

@@ -100,7 +100,9 @@ def test_multirun_sweep_writes_complete_cells(tmp_path):
         cfg = rec["config"]
         assert rec["format"] == CELL_FORMAT
         assert cfg["planner"] == {"name": "lsla", "l": 1, "m": m, "objective": "posterior",
-                                  "branch": "all", "predict_beacons": False}
+                                  "branch": "all", "predict_beacons": False,
+                                  "lookahead_ukf": {"alpha": None, "beta": None, "kappa": None,
+                                                    "redraw": None}}
         assert cfg["scenario"]["duration"] == 20 and cfg["runs"] == 3 and cfg["out"] == str(out)
         assert rec["config_hash"] == config_hash(cfg)
         assert (rec["seed"], rec["runs"]) == (0, 3)
