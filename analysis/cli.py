@@ -17,6 +17,7 @@ import argparse
 import csv
 import json
 import math
+import os
 import sys
 from pathlib import Path
 
@@ -141,6 +142,39 @@ def analyze_cell(cell_dir, window_s: float | None = None, band: float = M.DEFAUL
         except Exception as exc:  # noqa: BLE001 - figures must not cost the numbers
             print(f"{PROG}: {path}: figures failed: {type(exc).__name__}: {exc}", file=sys.stderr)
     return out, cell
+
+
+def _analyze_one(cell_dir: Path, opts: dict, keep_cell: bool = False) -> tuple:
+    """:func:`analyze_cell` for one cell of a sweep, never raising: (metrics or None, the
+    error for summary.csv, the error as printed, the replication key, lines to print under
+    the cell's progress line, the loaded cell if ``keep_cell``)."""
+    try:
+        m, cell = analyze_cell(cell_dir, **opts)
+    except CellError as exc:
+        return None, str(exc), str(exc), None, [], None
+    except Exception as exc:  # noqa: BLE001 - one bad cell must not hide the others
+        return (None, f"{cell_dir}: {type(exc).__name__}: {exc}", f"{type(exc).__name__}: {exc}",
+                None, [], None)
+    notes = ([cell.mixed_code] if cell.mixed_code else []) + [f"skipped {p}" for p in cell.problems]
+    return m, None, None, replication_key(cell.config), notes, cell if keep_cell else None
+
+
+def _analyze_cells(cells: list[Path], opts: dict, jobs: int, keep_cell: bool = False):
+    """Yield (cell directory, :func:`_analyze_one` outcome) as cells finish: in order in this
+    process with ``jobs == 1``, else from a pool of ``jobs`` spawned processes (cells are
+    independent and each one's bootstrap is seeded by ``opts``, so the numbers do not depend
+    on ``jobs``). The caller restores the cells' order."""
+    if jobs <= 1:
+        for cdir in cells:
+            yield cdir, _analyze_one(cdir, opts, keep_cell)
+        return
+    import concurrent.futures as cf
+    import multiprocessing
+
+    with cf.ProcessPoolExecutor(max_workers=jobs, mp_context=multiprocessing.get_context("spawn")) as pool:
+        futures = {pool.submit(_analyze_one, cdir, opts, keep_cell): cdir for cdir in cells}
+        for fut in cf.as_completed(futures):
+            yield futures[fut], fut.result()
 
 
 def _put_metrics(out: dict, group: str, cm, cell) -> None:
@@ -272,10 +306,21 @@ def build_parser() -> argparse.ArgumentParser:
                    help="bootstrap resamples for the 95%% intervals (0 disables; default 1000)")
     p.add_argument("--seed", type=int, default=M.DEFAULT_SEED, help="bootstrap seed (default 0)")
     p.add_argument("--no-figures", action="store_true", help="do not write PNG figures")
+    p.add_argument("--jobs", "-j", type=int, default=default_jobs(),
+                   help="cells analysed at once, in as many processes (default: the CPUs this "
+                        f"process may use, here {default_jobs()}; 1: in this process)")
     p.add_argument("--export", choices=("parquet",), default=None,
                    help="also write PATH/steps.parquet (one row per cell, run and step) and "
                         "PATH/cells.parquet (one row per cell); see analysis/export.py")
     return p
+
+
+def default_jobs() -> int:
+    """The CPUs this process may run on (its affinity mask where the OS has one)."""
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except AttributeError:  # macOS, Windows
+        return max(1, os.cpu_count() or 1)
 
 
 def _fail(msg: str, code: int = 2) -> int:
@@ -300,6 +345,8 @@ def main(argv=None) -> int:
         return _fail(f"--window-s must be > 0, got {args.window_s}")
     if args.bootstrap < 0:
         return _fail(f"--bootstrap must be >= 0, got {args.bootstrap}")
+    if args.jobs < 1:
+        return _fail(f"--jobs must be >= 1, got {args.jobs}")
     cells = find_cells(root)
     if not cells:
         return _fail(f"{root}: no cells found (no cell.json or run_*.mcap below it)")
@@ -311,29 +358,30 @@ def main(argv=None) -> int:
     if args.export == "parquet":
         from .export import ParquetExport
         export = ParquetExport(root)
-    for i, cdir in enumerate(cells, 1):
-        rel = "." if cdir == root else str(cdir.relative_to(root))
-        try:
-            m, cell = analyze_cell(cdir, args.window_s, args.band, args.bootstrap, args.seed,
-                                   figures=not args.no_figures, settling=args.settling)
-        except CellError as exc:
-            results.append((rel, None, str(exc)))
-            print(f"[{i}/{n}] {rel}: FAILED - {exc}", file=sys.stderr)
-            continue
-        except Exception as exc:  # noqa: BLE001 - one bad cell must not hide the others
-            results.append((rel, None, f"{cdir}: {type(exc).__name__}: {exc}"))
-            print(f"[{i}/{n}] {rel}: FAILED - {type(exc).__name__}: {exc}", file=sys.stderr)
+    # Figures are drawn in the worker processes too: matplotlib's Agg backend, no display.
+    opts = dict(window_s=args.window_s, band=args.band, n_boot=args.bootstrap, seed=args.seed,
+                figures=not args.no_figures, settling=args.settling)
+    jobs = 1 if export is not None else min(args.jobs, n)  # an export reads the cells here
+    def rel_of(cdir: Path) -> str:
+        return "." if cdir == root else str(cdir.relative_to(root))
+
+    for i, (cdir, outcome) in enumerate(_analyze_cells(cells, opts, jobs, keep_cell=export is not None), 1):
+        rel = rel_of(cdir)
+        m, error, shown, key, notes, cell = outcome
+        if m is None:
+            results.append((rel, None, error))
+            print(f"[{i}/{n}] {rel}: FAILED - {shown}", file=sys.stderr)
             continue
         results.append((rel, m, None))
-        replication_keys[rel] = replication_key(cell.config)
+        replication_keys[rel] = key
         print(f"[{i}/{n}] {rel}: {_brief(m)}", file=sys.stderr)
-        if cell.mixed_code:
-            print(f"    {cell.mixed_code}", file=sys.stderr)
-        for p in cell.problems:
-            print(f"    skipped {p}", file=sys.stderr)
+        for note in notes:
+            print(f"    {note}", file=sys.stderr)
         if export is not None:
             for name, steps in export.add(rel, cell, m):
                 print(f"    exported the {steps} recovered steps of {name}", file=sys.stderr)
+    order = {rel_of(cdir): i for i, cdir in enumerate(cells)}
+    results.sort(key=lambda r: order[r[0]])  # cells finish out of order with --jobs > 1
     if export is not None:
         written = export.close() if export.parts else []
         for f in written:

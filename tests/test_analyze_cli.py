@@ -174,6 +174,29 @@ def test_sweep_end_to_end(sweep, tmp_path):
     assert "[1/2]" in res.stderr and "[2/2]" in res.stderr
 
 
+def test_jobs_change_no_output(sweep, tmp_path):
+    """--jobs 1 (in-process) and --jobs 2 (a process pool, cells finishing out of order)
+    write the same bytes: every metrics.json, series.csv, summary.csv and table file; a cell
+    that cannot be analysed is reported alike in both."""
+    outputs = {}
+    for jobs in (1, 2):
+        root = tmp_path / f"j{jobs}"
+        shutil.copytree(sweep[0], root)
+        bad = root / "l3_m3"
+        make_cell(bad, runs=2, K=20, l=3)
+        for f in bad.glob("run_*.mcap"):
+            f.write_bytes(f.read_bytes()[:100])
+        res = _cli(root, "--bootstrap", "200", "--seed", "3", "--no-figures", "--jobs", jobs)
+        assert res.returncode == 1 and "Traceback" not in res.stderr
+        assert "l3_m3: FAILED - " in res.stderr and "1 of 3 cells could not be analysed: l3_m3" in res.stderr
+        outputs[jobs] = {str(f.relative_to(root)): f.read_bytes().replace(bytes(root), b"ROOT")
+                         for f in sorted(root.rglob("*")) if f.suffix in (".json", ".csv", ".md", ".tex")}
+    assert outputs[1] == outputs[2]
+    assert {"summary.csv", "l1_m3/metrics.json", "l2_m3/series.csv"} <= set(outputs[1])
+    res = _cli(sweep[0], "--jobs", "0")
+    assert res.returncode == 2 and res.stderr.strip() == "aoa-analyze: --jobs must be >= 1, got 0"
+
+
 def test_load_cell_report(sweep):
     root = sweep[0]
     cell = load_cell(root / "l1_m3")
