@@ -35,11 +35,11 @@ $(STAMP): pyproject.toml
 
 venv: $(STAMP)  ## create .venv and install the project with its dev, dask, slurm and tune extras
 
-test: $(STAMP)  ## run the test suite (fast; excludes tests marked slow)
-	$(BIN)/python -m pytest -q -m "not slow"
+test: $(STAMP)  ## run the test suite (fast; excludes tests marked slow), one pytest-xdist worker per CPU
+	$(BIN)/python -m pytest -q -m "not slow" -n logical
 
 test-all: $(STAMP)  ## run every test, the slow ones too
-	$(BIN)/python -m pytest -q
+	$(BIN)/python -m pytest -q -n logical
 
 sweep: $(STAMP)  ## reproduce the paper's Tables 2-3 (scenario 1, l=1..4 x m=3..7, RUNS runs each; REPS=10: ten replications; resumable)
 	$(BIN)/aoa-run -m experiment=table2_3 runs=$(RUNS) out=$(SWEEP_DIR) $(SWEEP_SEEDS)
