@@ -26,10 +26,11 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..model import ModelParams, kinematics
-from ..objectives import score
+from ..objectives import OBJECTIVES, score
+from ..schema import param, rules
 from ..ukf import UKFParams
 from .base import Decision, Planner, params_from_args
-from .lsla import node_objective
+from .lsla import BRANCH_MODES, node_objective
 from .lsla_kernel import expand_nodes
 
 SUMMARIES = ("mean", "p_pred", "cov", "clearance", "det_pred", "det_upd", "tr_upd",
@@ -80,6 +81,24 @@ def expand(mean, cov, omegas, run, beacons, heard, consts: tuple) -> dict:
     res = dict(zip(SUMMARIES, out))
     res.pop("p_pred")
     return res
+
+
+def branch_cost_param(name: str):
+    """The declaration (default, rules, doc) of the branch-cost field ``name`` — objective,
+    branch, discount, terminal_weight, predict_beacons — which ``TreeParams`` and
+    ``CEMParams`` both have (module docstring)."""
+    declarations = {
+        "objective": lambda: param("posterior", rules.one_of(*OBJECTIVES), doc="node objective (as LSLA)"),
+        "branch": lambda: param("all", rules.one_of(*BRANCH_MODES),
+                                doc="branch cost: (discounted) sum over the nodes (all) or the leaf's"),
+        "discount": lambda: param(1.0, rules.greater_than(0), rules.at_most(1),
+                                  doc="weight discount**(s-1) of the node at filter step s"),
+        "terminal_weight": lambda: param(0.0, rules.non_negative(),
+                                         doc="weight of log det P of the branch's last node"),
+        "predict_beacons": lambda: param(False, doc="move mobile beacons on at their current "
+                                         "velocity during the look-ahead (as LSLA)"),
+    }
+    return declarations[name]()
 
 
 @dataclass(frozen=True)

@@ -38,14 +38,13 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..model import ModelParams
-from ..objectives import OBJECTIVES
 from ..registry import PlannerSpec, register_planner
 from ..schema import Params, param, rules
 from ..ukf import UKFParams
 from .base import Belief, LookaheadUKFParams, lookahead_ukf_param
-from .belief_search import (BeliefSearch, beacons_at, belief_arrays, expand, feasible, finish,
-                            kernel_constants)
-from .lsla import BRANCH_MODES, node_objective
+from .belief_search import (BeliefSearch, beacons_at, belief_arrays, branch_cost_param, expand,
+                            feasible, finish, kernel_constants)
+from .lsla import node_objective
 from .lsla_kernel import _chol3, _njit, _wrap
 
 
@@ -71,16 +70,11 @@ class TreeParams(Params):
                                  doc="dominance: how near in heading")
     prune_tol: float = param(0.05, rules.non_negative(),
                              doc="dominance: P_j < (1 + prune_tol) P_i in the Loewner order")
-    objective: str = param("posterior", rules.one_of(*OBJECTIVES),
-                           doc="node objective (as LSLA)")
-    branch: str = param("all", rules.one_of(*BRANCH_MODES),
-                        doc="branch cost: (discounted) sum over the nodes (all) or the leaf's")
-    discount: float = param(1.0, rules.greater_than(0), rules.at_most(1),
-                            doc="weight discount**(s-1) of the node at filter step s")
-    terminal_weight: float = param(0.0, rules.non_negative(),
-                                   doc="weight of log det P of the branch's last node")
-    predict_beacons: bool = param(False, doc="move mobile beacons on at their current "
-                                  "velocity during the look-ahead (as LSLA)")
+    objective: str = branch_cost_param("objective")
+    branch: str = branch_cost_param("branch")
+    discount: float = branch_cost_param("discount")
+    terminal_weight: float = branch_cost_param("terminal_weight")
+    predict_beacons: bool = branch_cost_param("predict_beacons")
     lookahead_ukf: LookaheadUKFParams = lookahead_ukf_param()
 
 
