@@ -171,10 +171,32 @@ def _analyze_cells(cells: list[Path], opts: dict, jobs: int, keep_cell: bool = F
     import concurrent.futures as cf
     import multiprocessing
 
-    with cf.ProcessPoolExecutor(max_workers=jobs, mp_context=multiprocessing.get_context("spawn")) as pool:
+    # The metrics table as this process has it: a metric registered at run time
+    # (analysis.metrics.register_metric) is computed by the workers too.
+    with cf.ProcessPoolExecutor(max_workers=jobs, mp_context=multiprocessing.get_context("spawn"),
+                                initializer=_use_metrics, initargs=(dict(M.METRICS),)) as pool:
         futures = {pool.submit(_analyze_one, cdir, opts, keep_cell): cdir for cdir in cells}
         for fut in cf.as_completed(futures):
             yield futures[fut], fut.result()
+
+
+def _use_metrics(table: dict) -> None:
+    """Worker initializer: make :data:`analysis.metrics.METRICS` (in place, for every module
+    holding it) the parent's table."""
+    M.METRICS.clear()
+    M.METRICS.update(table)
+
+
+def _metrics_picklable() -> str | None:
+    """None if the metrics table can be sent to worker processes, else why not."""
+    import pickle
+
+    for key, metric in M.METRICS.items():
+        try:
+            pickle.dumps(metric)
+        except Exception as exc:  # noqa: BLE001 - a lambda, a local function, ...
+            return f"metric {key!r} cannot be sent to worker processes ({type(exc).__name__}: {exc})"
+    return None
 
 
 def _put_metrics(out: dict, group: str, cm, cell) -> None:
@@ -362,6 +384,9 @@ def main(argv=None) -> int:
     opts = dict(window_s=args.window_s, band=args.band, n_boot=args.bootstrap, seed=args.seed,
                 figures=not args.no_figures, settling=args.settling)
     jobs = 1 if export is not None else min(args.jobs, n)  # an export reads the cells here
+    if jobs > 1 and (why := _metrics_picklable()):
+        print(f"{PROG}: analysing in this process: {why}", file=sys.stderr)
+        jobs = 1
     def rel_of(cdir: Path) -> str:
         return "." if cdir == root else str(cdir.relative_to(root))
 

@@ -335,6 +335,23 @@ def test_a_registered_metric_reaches_every_output(tmp_path, extra_metric, capsys
     assert ok and not identical and [r[6] for r in rows if r[1] == key] == ["new", "identical"]
 
 
+def test_a_metric_workers_cannot_receive_is_computed_here(tmp_path, monkeypatch, capsys):
+    """A metric registered as a lambda cannot be pickled for --jobs' worker processes: the
+    cells are then analysed in this process, which says why, and the metric is computed."""
+    from analysis.cli import main
+
+    monkeypatch.setattr(M, "METRICS", dict(M.METRICS))
+    M.register_metric(M.Metric("n_runs_lambda", lambda c: float(c.errors.shape[0]), "", None, ".0f",
+                               "runs (a lambda)"))
+    root = tmp_path / "sweep"
+    make_cell(root / "a", runs=5, K=30)
+    make_cell(root / "b", runs=4, K=30, l=2)
+    assert main([str(root), "--no-figures", "--bootstrap", "0", "--jobs", "2"]) == 0
+    err = capsys.readouterr().err
+    assert "aoa-analyze: analysing in this process: metric 'n_runs_lambda' cannot be sent" in err
+    assert [json.loads((root / c / "metrics.json").read_text())["n_runs_lambda"] for c in "ab"] == [5, 4]
+
+
 def test_register_metric_refuses_a_key_twice(extra_metric):
     with pytest.raises(ValueError, match="already registered"):
         M.register_metric(extra_metric)
