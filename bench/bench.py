@@ -13,6 +13,8 @@ reported with each median.
                                           # (bench/sweep_speed.py, runs 0-49 of every cell)
     python bench/bench.py --only deep     # only the deep planners (tree, cem), merged into
                                           # the existing bench.json
+    python bench/bench.py --only replications  # batched throughput, the sweep, and what they
+                                          # imply for `make sweep REPS=10` (issue 11), merged
 """
 from __future__ import annotations
 
@@ -129,6 +131,45 @@ def bench_batched(beliefs):
                      "node_evaluations_per_s": nodes / stats["median_s"]})
         print(f"  batched l={l} m={m} runs={n}: {nodes / stats['median_s']:.3g} node evaluations/s", flush=True)
     return rows
+
+
+def sweep_grid() -> tuple[list[tuple[int, int]], int]:
+    """The (l, m) cells of the Tables 2-3 sweep (conf/experiment/table2_3.yaml) and the
+    decisions per run (steps K + 1 of scenario 1, the schema's defaults)."""
+    from omegaconf import OmegaConf
+
+    from aoa_ipp.simulate import ScenarioParams
+
+    params = OmegaConf.load(ROOT / "conf" / "experiment" / "table2_3.yaml").hydra.sweeper.params
+    ls = [int(v) for v in str(params["planner.l"]).split(",")]
+    ms = [int(v) for v in str(params["planner.m"]).split(",")]
+    sc = ScenarioParams()
+    return [(l, m) for l in ls for m in ms], int(round(sc.duration / sc.T)) + 1
+
+
+def replications_projection(batched: list[dict], sweep: dict, reps: int = 10,
+                            target_s: float = 900.0) -> dict:
+    """What one measured sweep implies for ``make sweep REPS=reps`` on this machine.
+
+    ``projected_s``: reps x the measured sweep (runs + analysis, wall). ``kernel_bound_s``:
+    the LSLA level kernel's node evaluations alone (every node of every decision of every
+    run of every cell, sum_j m^j per decision) at the batched l=4, m=7 throughput measured in
+    the same bench run, spread perfectly over all cores: no schedule of the unchanged
+    arithmetic can be faster than this.
+    """
+    grid, decisions = sweep_grid()
+    rate = {(r["l"], r["m"]): r["node_evaluations_per_s"] for r in batched}[(4, 7)]
+    nodes = reps * sweep["runs"] * decisions * sum(tree_nodes(l, m) for l, m in grid)
+    cores = os.cpu_count() or 1
+    projected = reps * sweep["wall_total_s"]
+    bound = nodes / rate / cores
+    return {"reps": reps, "runs_per_cell": sweep["runs"], "cells": reps * len(grid),
+            "decisions_per_run": decisions, "node_evaluations": nodes,
+            "node_evaluations_per_s": rate, "cores": cores, "target_s": target_s,
+            "projected_s": projected, "kernel_bound_s": bound,
+            "kernel_share_of_projection": bound / projected,
+            "load_average": list(os.getloadavg()),
+            "measured": time.strftime("%Y-%m-%dT%H:%M:%S%z")}
 
 
 def bench_rig(beliefs, samples=(9, 27, 45, 81), radii=(4.0, 10.0), seeds=5):
@@ -295,7 +336,7 @@ def main(argv=None):
     ap.add_argument("--speed-runs", type=int, default=50,
                     help="runs per cell of the old-vs-new CPU comparison (bench/sweep_speed.py); 0: skip")
     ap.add_argument("--workdir", type=Path, default=None, help="where the sweep is written (default: a temp dir)")
-    ap.add_argument("--only", choices=("deep",), default=None,
+    ap.add_argument("--only", choices=("deep", "replications"), default=None,
                     help="run only this section and merge it into the existing bench.json")
     args = ap.parse_args(argv)
     args.out.mkdir(parents=True, exist_ok=True)
@@ -316,6 +357,22 @@ def main(argv=None):
         path.write_text(json.dumps(result, indent=2))
         print(f"bench: wrote {path} (section deep)")
         return
+    if args.only == "replications":
+        path = args.out / "bench.json"
+        result = json.loads(path.read_text()) if path.is_file() else result
+        print("bench: batched throughput (100 runs deciding together)", flush=True)
+        result["batched"] = bench_batched(beliefs)
+        print(f"bench: full Tables 2-3 sweep with {args.sweep_runs} runs per cell", flush=True)
+        workdir = args.workdir or Path(tempfile.mkdtemp(prefix="aoa-bench-"))
+        try:
+            result["sweep"] = bench_sweep(args.sweep_runs, workdir)
+        finally:
+            if args.workdir is None:
+                shutil.rmtree(workdir, ignore_errors=True)
+        result["replications"] = replications_projection(result["batched"], result["sweep"])
+        path.write_text(json.dumps(result, indent=2))
+        print(f"bench: wrote {path} (sections batched, sweep, replications)")
+        return
     print("bench: LSLA single-vehicle decision latency", flush=True)
     result["lsla_latency"] = bench_lsla_latency(beliefs)
     print("bench: node-by-node filterpy 2.0.0 vs ours", flush=True)
@@ -333,6 +390,7 @@ def main(argv=None):
         finally:
             if args.workdir is None:
                 shutil.rmtree(workdir, ignore_errors=True)
+        result["replications"] = replications_projection(result["batched"], result["sweep"])
     if args.speed_runs:
         import sweep_speed
 

@@ -58,6 +58,15 @@ def markdown(result: dict) -> str:
                          f"the new CPU per run (this load) | <= 15 min | {proj['new'] / 60:.1f} min "
                          f"(old {proj['old'] / 60:.1f} min), analysis not included | "
                          f"{'met' if proj['new'] <= 900 else 'missed'} |")
+    rp = result.get("replications")
+    if rp:
+        lines.append(f"| `make sweep REPS={rp['reps']}` on {rp['cores']} cores, projected: {rp['reps']} x the "
+                     f"sweep above | <= {rp['target_s'] / 60:.0f} min | {rp['projected_s'] / 60:.1f} min | "
+                     f"{'met' if rp['projected_s'] <= rp['target_s'] else 'missed'} |")
+        lines.append(f"| the same, its LSLA look-ahead alone: {rp['node_evaluations']:.3g} node evaluations at "
+                     f"{rp['node_evaluations_per_s']:.3g}/s over {rp['cores']} cores (l=4, m=7 batched, the fastest per node: a lower bound) | "
+                     f"<= {rp['target_s'] / 60:.0f} min | {rp['kernel_bound_s'] / 60:.1f} min | "
+                     f"{'met' if rp['kernel_bound_s'] <= rp['target_s'] else 'missed'} |")
     for r in (result.get("deep") or {}).get("rows", []):
         if r["planner"] == "lsla":
             continue
