@@ -42,6 +42,7 @@ from typing import Any
 from pipeline.cell import run_status
 from pipeline.log_format import run_file_name
 from pipeline.progress import Progress
+from pipeline.schema import MAX_AUTO_BATCH
 
 FAULT_ENV = "AOA_IPP_INJECT_FAULT"
 
@@ -104,12 +105,6 @@ def batches(runs: list[int], batch_size: int) -> list[list[int]]:
     for r in sorted(set(int(r) for r in runs)):
         out.setdefault(r // batch_size, []).append(r)
     return [out[b] for b in sorted(out)]
-
-
-#: Largest batch of ``runner.batch_size: null``. A batch's simulation costs a fixed ~2 ms
-#: of Python per step plus its runs' share, so batches of tens of runs amortize it; larger
-#: ones gain little and hold a worker's whole batch back from cell.json and the progress.
-MAX_AUTO_BATCH = 50
 
 
 def batch_size_for(runner: dict, runs: int, workers: int) -> int:

@@ -46,6 +46,12 @@ DEFAULT_OPTION = {"estimator": "ukf"}
 # The pipeline's own settings
 
 
+#: Largest batch of ``runner.batch_size: null``. A batch's simulation costs a fixed ~2 ms
+#: of Python per step plus its runs' share, so batches of tens of runs amortize it; larger
+#: ones gain little and hold a worker's whole batch back from cell.json and the progress.
+MAX_AUTO_BATCH = 50
+
+
 @dataclass(frozen=True)
 class RunnerParams(Params):
     """How a cell's runs are executed; none of it changes the results."""
@@ -59,7 +65,7 @@ class RunnerParams(Params):
     batch_size: int | None = param(None, rules.optional(rules.at_least(1)), unit="runs",
                                    doc="consecutive runs simulated in one vectorized call; "
                                    "null = the cell's runs split evenly over the workers, "
-                                   "at most 50")
+                                   f"at most {MAX_AUTO_BATCH}")
     progress: str = param("auto", rules.one_of("auto", "bar", "log", "none"),
                           doc="progress bar on a terminal (auto), bar, log lines, or none")
     log_every_s: float = param(10.0, rules.positive(), unit="s",
