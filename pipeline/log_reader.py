@@ -5,6 +5,12 @@
 returns the contiguous prefix of steps it holds as the arrays of
 :data:`aoa_ipp.trajectory.STEP_FIELDS`, with a one-line ``damage`` note for a truncated or
 corrupted file. Input that holds no usable run raises :class:`LogError`.
+
+Decoding has a compiled fast path (:mod:`pipeline.log_wire`, which walks the protobuf wire
+format of all steps in one pass) and the protobuf class of the embedded schema as its
+fallback: the fast path returns exactly what the class would, or declines (a damaged or
+unusual run, a schema it does not handle), and the class then decodes as it always has,
+every problem reported.
 """
 from __future__ import annotations
 
@@ -21,6 +27,7 @@ from mcap.records import Schema
 from mcap.well_known import MessageEncoding, SchemaEncoding
 
 from aoa_ipp.trajectory import STEP_FIELDS, StepField
+from pipeline import log_wire
 from pipeline.log_format import (FORMAT, MAGIC, METADATA_NAME, STEP_MESSAGE, STEP_TOPIC,
                                  TIMING_FIELDS, Step)
 from pipeline.log_salvage import describe, scan_file
@@ -199,7 +206,22 @@ def read_run(path, fields: Iterable[StepField] = STEP_FIELDS) -> RunLog:
 
 def _decode_steps(cls, payloads: list, fields: tuple[StepField, ...]
                   ) -> tuple[dict[str, np.ndarray], int, list[str]]:
-    """Decode /aoa/step payloads into the arrays of the contiguous prefix k = 0..n-1."""
+    """Decode /aoa/step payloads into the arrays of the contiguous prefix k = 0..n-1:
+    ``(arrays, n, problems)``. The compiled decoder when it takes the payloads, else (and
+    for every damaged or unusual run) the protobuf class; both give the same result."""
+    fast = _decode_steps_compiled(cls, payloads, fields)
+    return fast if fast is not None else _decode_steps_protobuf(cls, payloads, fields)
+
+
+def _logged_fields(cls, fields: tuple[StepField, ...]) -> list[StepField]:
+    """The fields of ``fields`` that are arrays and that the file's schema declares."""
+    present = cls.DESCRIPTOR.fields_by_name
+    return [f for f in fields if f.scope != "index" and f.name in present]
+
+
+def _decode_steps_protobuf(cls, payloads: list, fields: tuple[StepField, ...]
+                           ) -> tuple[dict[str, np.ndarray], int, list[str]]:
+    """:func:`_decode_steps` with the protobuf class ``cls``: every payload, damage included."""
     problems: list[str] = []
     by_k: dict[int, Any] = {}
     from_string = cls.FromString
@@ -223,9 +245,8 @@ def _decode_steps(cls, payloads: list, fields: tuple[StepField, ...]
     if n == 0:
         return {}, 0, problems
 
-    present = cls.DESCRIPTOR.fields_by_name
-    logged = [f for f in fields if f.scope != "index" and f.name in present]
-    shapes = _step_shapes(by_k[0], logged)
+    logged = _logged_fields(cls, fields)
+    shapes = _step_shapes(lambda name: len(getattr(by_k[0], name)), logged)
     logged = [f for f in logged if f.name in shapes]
     sizes = {f.name: math.prod(shapes[f.name]) for f in logged if not f.scalar}
     values = _values(by_k, n, logged)
@@ -243,17 +264,69 @@ def _decode_steps(cls, payloads: list, fields: tuple[StepField, ...]
     return arrays, n, problems
 
 
-def _step_shapes(first, fields: list[StepField]) -> dict[str, tuple[int, ...]]:
+# Wire tables of the step classes met so far (None: a schema the compiled decoder declines).
+_WIRE_TABLES: dict[Any, log_wire.WireTable | None] = {}
+
+
+def _decode_steps_compiled(cls, payloads: list, fields: tuple[StepField, ...]
+                           ) -> tuple[dict[str, np.ndarray], int, list[str]] | None:
+    """:func:`_decode_steps_protobuf`'s result by :mod:`pipeline.log_wire`, or None where
+    that could differ: an empty run, a schema or a payload the walker declines, a field
+    whose schema type or dtype is not the declared one, steps that are not k = 0, 1, ...
+    in file order, a repeated field whose length differs from step 0's. Whatever it
+    returns has no problems (a run with problems is left to the protobuf class)."""
+    if cls not in _WIRE_TABLES:
+        _WIRE_TABLES[cls] = log_wire.wire_table(cls.DESCRIPTOR)
+    table = _WIRE_TABLES[cls]
+    if table is None or not payloads or "k" not in table.names:
+        return None
+    k = table.row("k")
+    logged = _logged_fields(cls, fields)
+    rows = {f.name: table.row(f.name) for f in logged}
+    if table.repeated[k] or table.dtypes[k].kind not in "iu" or any(
+            table.repeated[rows[f.name]] == f.scalar
+            or table.dtypes[rows[f.name]] != np.dtype(f.dtype) for f in logged):
+        return None
+    buf, starts = log_wire.concatenate(payloads)
+    first = log_wire.decode(table, buf, starts[:2], np.full(len(table.names), -1))
+    if first is None:
+        return None
+    shapes = _step_shapes(lambda name: int(first[1][0, rows[name]]), logged)
+    logged = [f for f in logged if f.name in shapes]
+    sizes = np.full(len(table.names), -1)
+    sizes[k] = 1
+    for f in logged:
+        sizes[rows[f.name]] = math.prod(shapes[f.name])
+    decoded = log_wire.decode(table, buf, starts, sizes)
+    if decoded is None:
+        return None
+    values, counts, columns = decoded
+    n = len(payloads)
+    if (log_wire.as_array(values[:, columns[k]], table.dtypes[k]) != np.arange(n)).any():
+        return None  # a duplicate, missing or reordered k: the protobuf class reports it
+    for f in logged:
+        if not f.scalar and (counts[:, rows[f.name]] != sizes[rows[f.name]]).any():
+            return None
+    arrays = {}
+    for f in logged:
+        start = columns[rows[f.name]]
+        arrays[f.name] = log_wire.as_array(values[:, start:start + sizes[rows[f.name]]],
+                                           f.dtype).reshape((n,) + shapes[f.name])
+    return arrays, n, []
+
+
+def _step_shapes(length, fields: list[StepField]) -> dict[str, tuple[int, ...]]:
     """Each field's shape within one step (its dims after ``K+1``), the symbolic sizes
-    (B, P, ...) read off the lengths of step 0's repeated fields; a length that its fixed
-    dimensions do not divide gives a size that step 0 itself fails."""
+    (B, P, ...) read off ``length(name)``, the number of values of a repeated field in
+    step 0; a length that its fixed dimensions do not divide gives a size that step 0
+    itself fails."""
     sizes: dict = {}
     for f in fields:
         dims = f.dims[1:]
         unknown = {d for d in dims if isinstance(d, str) and d not in sizes}
         if len(unknown) == 1 and sum(d in unknown for d in dims) == 1:
             fixed = math.prod(sizes.get(d, d) for d in dims if d not in unknown)
-            sizes[unknown.pop()] = len(getattr(first, f.name)) // fixed if fixed else 0
+            sizes[unknown.pop()] = length(f.name) // fixed if fixed else 0
     shapes = {}
     for f in fields:
         shape = f.shape(sizes)[1:]
