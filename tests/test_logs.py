@@ -155,26 +155,7 @@ def test_round_trip_of_trajectory_rows_with_a_failed_run(tmp_path):
                       "/aoa/beacons": 21}
 
 
-@pytest.mark.parametrize("K, extras", [(500, True), (500, False), (2000, True), (0, True)])
-def test_message_adder_writes_the_bytes_of_writer_add_message(tmp_path, monkeypatch, K, extras):
-    """write_run's message adder against mcap's own Writer.add_message: the same file, byte
-    for byte (records, message indexes, chunk boundaries, statistics, CRCs), over files of
-    one chunk and of many, a NaN pose (a failed run's) and hand-written times."""
-    row = synthetic_row(K=K, seed=K)
-    if K:
-        row["truth"][K // 2:] = np.nan
-        row["t"] = np.cumsum(np.r_[0.0, np.random.default_rng(K).uniform(0.1, 3.0, K)])
-    fast = write(tmp_path / "fast.mcap", row, extras=extras, code={"code_hash": "x"})
-
-    def library_adder(writer):
-        return lambda ch, ns, seq, data: writer.add_message(
-            channel_id=ch, log_time=ns, data=data, publish_time=ns, sequence=seq)
-
-    monkeypatch.setattr(log_writer, "_message_adder", library_adder)
-    slow = write(tmp_path / "slow.mcap", row, extras=extras, code={"code_hash": "x"})
-    assert fast.read_bytes() == slow.read_bytes()
-    if K >= 500:
-        assert fast.read_bytes().count(b"zstd") >= 2  # several chunks
+# Byte for byte against the message-by-message writer: tests/test_log_writer_bytes.py.
 
 
 def test_write_rejects_wrong_shapes(tmp_path):
