@@ -12,7 +12,7 @@ import math
 
 import numpy as np
 
-from .planners.lsla_kernel import _njit
+from ._numba import njit as _njit
 from .registry import BeaconSpec, register_beacons
 from .schema import ParamError, Params, param, rules
 

@@ -23,16 +23,7 @@ from dataclasses import dataclass
 import numpy as np
 from google.protobuf.descriptor import FieldDescriptor
 
-try:  # numba is a runtime dependency; without it the reader uses the protobuf class only
-    import numba
-
-    _njit = numba.njit(cache=True, nogil=True)
-    HAVE_NUMBA = True
-except ImportError:  # pragma: no cover - exercised only without numba installed
-    HAVE_NUMBA = False
-
-    def _njit(f):
-        return f
+from aoa_ipp._numba import HAVE_NUMBA, njit as _njit  # without numba: the protobuf class only
 
 _FD = FieldDescriptor
 #: The protobuf types the walker decodes: how (0 fixed64, wire type 1; 1 varint and

@@ -14,7 +14,7 @@ from aoa_ipp.planners import make_planner
 from aoa_ipp.planners.base import Belief
 from aoa_ipp.planners import lsla as lsla_module
 from aoa_ipp.planners.lsla import LSLA
-from aoa_ipp.planners.lsla_kernel import HAVE_NUMBA
+from aoa_ipp._numba import HAVE_NUMBA
 
 MODEL = ModelParams()
 BACKENDS = ["numpy"] + (["numba"] if HAVE_NUMBA else [])

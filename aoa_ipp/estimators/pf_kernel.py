@@ -11,7 +11,8 @@ import math
 
 import numpy as np
 
-from ..planners.lsla_kernel import HAVE_NUMBA, _njit, _wrap
+from .._numba import HAVE_NUMBA, njit as _njit
+from ..planners.lsla_kernel import _wrap
 
 __all__ = ["HAVE_NUMBA", "aoa_evaluate", "summarize", "resample_move"]
 

@@ -39,7 +39,8 @@ from ..ukf import UKFParams
 from ..registry import PlannerSpec, register_planner
 from ..schema import Params, param, rules
 from .base import Belief, Decision, LookaheadUKFParams, Planner, lookahead_ukf_param, params_from_args as _params
-from .lsla_kernel import HAVE_NUMBA, expand_level
+from .._numba import HAVE_NUMBA
+from .lsla_kernel import expand_level
 
 BRANCH_MODES = ("all", "leaf")
 

@@ -24,16 +24,7 @@ import math
 
 import numpy as np
 
-try:  # numba is a runtime dependency; the numpy path remains if it is unavailable
-    import numba
-
-    _njit = numba.njit(cache=True, fastmath=False, nogil=True)
-    HAVE_NUMBA = True
-except ImportError:  # pragma: no cover - exercised only without numba installed
-    HAVE_NUMBA = False
-
-    def _njit(f):
-        return f
+from .._numba import HAVE_NUMBA, njit as _njit
 
 TWO_PI = 2.0 * math.pi
 

@@ -53,7 +53,8 @@ from ..angles import wrap
 from ..model import ModelParams
 from ..objectives import OBJECTIVES, score
 from ..ukf import UKFParams
-from .lsla_kernel import HAVE_NUMBA, expand_level
+from .._numba import HAVE_NUMBA
+from .lsla_kernel import expand_level
 from ..registry import PlannerSpec, register_planner
 from ..schema import ParamError, Params, param, rules
 from .base import Belief, Decision, LookaheadUKFParams, Planner, lookahead_ukf_param, params_from_args as _params

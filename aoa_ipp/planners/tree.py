@@ -45,7 +45,8 @@ from .base import Belief, LookaheadUKFParams, lookahead_ukf_param
 from .belief_search import (BeliefSearch, beacons_at, belief_arrays, branch_cost_param, expand,
                             feasible, finish, kernel_constants)
 from .lsla import node_objective
-from .lsla_kernel import _chol3, _njit, _wrap
+from .._numba import njit as _njit
+from .lsla_kernel import _chol3, _wrap
 
 
 @dataclass(frozen=True)
