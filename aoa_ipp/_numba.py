@@ -8,10 +8,13 @@ released while it runs. Without numba, ``njit`` returns the function unchanged a
 """
 from __future__ import annotations
 
+#: The options of :data:`njit`.
+NJIT_OPTIONS = {"cache": True, "fastmath": False, "nogil": True}
+
 try:  # numba is a runtime dependency; the numpy paths remain if it is unavailable
     import numba
 
-    njit = numba.njit(cache=True, fastmath=False, nogil=True)
+    njit = numba.njit(**NJIT_OPTIONS)
     HAVE_NUMBA = True
 except ImportError:  # pragma: no cover - exercised only without numba installed
     HAVE_NUMBA = False
@@ -19,4 +22,4 @@ except ImportError:  # pragma: no cover - exercised only without numba installed
     def njit(f):
         return f
 
-__all__ = ["HAVE_NUMBA", "njit"]
+__all__ = ["HAVE_NUMBA", "NJIT_OPTIONS", "njit"]

@@ -126,10 +126,14 @@ def every_bearing_kernel():
 
     source = inspect.getsource(lsla_kernel)
     shortcut = "if _same(dx, dx0) and _same(dy, dy0):"
-    assert source.count(shortcut) == 1
+    decorator = "from .._numba import HAVE_NUMBA, njit as _njit"
+    assert source.count(shortcut) == 1 and source.count(decorator) == 1
+    # compiled as the kernel is, but not cached (the module has no file to cache beside)
+    uncached = ("import numba\nfrom aoa_ipp._numba import NJIT_OPTIONS\n"
+                "_njit = numba.njit(**{**NJIT_OPTIONS, 'cache': False})")
     module = types.ModuleType("lsla_kernel_every_bearing")
     module.__file__ = "<every-bearing kernel>"
-    exec(compile(source.replace(shortcut, "if False:").replace("cache=True", "cache=False"),
+    exec(compile(source.replace(shortcut, "if False:").replace(decorator, uncached),
                  module.__file__, "exec"), module.__dict__)
     return module.expand_level
 
