@@ -328,6 +328,19 @@ def bench_sweep(runs: int, workdir: Path):
     return result
 
 
+def sweep_and_projection(result: dict, runs: int, workdir: Path | None) -> None:
+    """``result["sweep"]`` (:func:`bench_sweep`, in ``workdir`` or a temporary directory) and
+    ``result["replications"]`` from it and ``result["batched"]``."""
+    print(f"bench: full Tables 2-3 sweep with {runs} runs per cell", flush=True)
+    where = workdir or Path(tempfile.mkdtemp(prefix="aoa-bench-"))
+    try:
+        result["sweep"] = bench_sweep(runs, where)
+    finally:
+        if workdir is None:
+            shutil.rmtree(where, ignore_errors=True)
+    result["replications"] = replications_projection(result["batched"], result["sweep"])
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--out", type=Path, default=ROOT / "bench" / "results")
@@ -362,14 +375,7 @@ def main(argv=None):
         result = json.loads(path.read_text()) if path.is_file() else result
         print("bench: batched throughput (100 runs deciding together)", flush=True)
         result["batched"] = bench_batched(beliefs)
-        print(f"bench: full Tables 2-3 sweep with {args.sweep_runs} runs per cell", flush=True)
-        workdir = args.workdir or Path(tempfile.mkdtemp(prefix="aoa-bench-"))
-        try:
-            result["sweep"] = bench_sweep(args.sweep_runs, workdir)
-        finally:
-            if args.workdir is None:
-                shutil.rmtree(workdir, ignore_errors=True)
-        result["replications"] = replications_projection(result["batched"], result["sweep"])
+        sweep_and_projection(result, args.sweep_runs, args.workdir)
         path.write_text(json.dumps(result, indent=2))
         print(f"bench: wrote {path} (sections batched, sweep, replications)")
         return
@@ -383,14 +389,7 @@ def main(argv=None):
     result["rig"] = bench_rig(beliefs)
     decision_time_figure(result["lsla_latency"], result["rig"], args.out / "decision_time.png")
     if not args.skip_sweep:
-        print(f"bench: full Tables 2-3 sweep with {args.sweep_runs} runs per cell", flush=True)
-        workdir = args.workdir or Path(tempfile.mkdtemp(prefix="aoa-bench-"))
-        try:
-            result["sweep"] = bench_sweep(args.sweep_runs, workdir)
-        finally:
-            if args.workdir is None:
-                shutil.rmtree(workdir, ignore_errors=True)
-        result["replications"] = replications_projection(result["batched"], result["sweep"])
+        sweep_and_projection(result, args.sweep_runs, args.workdir)
     if args.speed_runs:
         import sweep_speed
 
