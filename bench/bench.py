@@ -15,6 +15,7 @@ reported with each median.
                                           # the existing bench.json
     python bench/bench.py --only replications  # batched throughput, the sweep, and what they
                                           # imply for `make sweep REPS=10` (issue 11), merged
+    python bench/bench.py --only replications --reps 10  # the same, measuring REPS=10 itself
 """
 from __future__ import annotations
 
@@ -149,9 +150,11 @@ def sweep_grid() -> tuple[list[tuple[int, int]], int]:
 
 def replications_projection(batched: list[dict], sweep: dict, reps: int = 10,
                             target_s: float = 900.0) -> dict:
-    """What one measured sweep implies for ``make sweep REPS=reps`` on this machine.
+    """What the measured sweep (``sweep["reps"]`` replications) implies for ``make sweep
+    REPS=reps`` on this machine.
 
-    ``projected_s``: reps x the measured sweep (runs + analysis, wall). ``kernel_bound_s``:
+    ``projected_s``: the measured sweep (runs + analysis, wall) scaled to ``reps``
+    replications (``measured_reps == reps``: it was that sweep itself). ``kernel_bound_s``:
     the LSLA level kernel's node evaluations alone (every node of every decision of every
     run of every cell, sum_j m^j per decision) at the batched l=4, m=7 throughput measured in
     the same bench run, spread perfectly over all cores: no schedule of the unchanged
@@ -161,12 +164,14 @@ def replications_projection(batched: list[dict], sweep: dict, reps: int = 10,
     rate = {(r["l"], r["m"]): r["node_evaluations_per_s"] for r in batched}[(4, 7)]
     nodes = reps * sweep["runs"] * decisions * sum(tree_nodes(l, m) for l, m in grid)
     cores = os.cpu_count() or 1
-    projected = reps * sweep["wall_total_s"]
+    measured_reps = sweep.get("reps", 1)
+    projected = reps / measured_reps * sweep["wall_total_s"]
     bound = nodes / rate / cores
     return {"reps": reps, "runs_per_cell": sweep["runs"], "cells": reps * len(grid),
             "decisions_per_run": decisions, "node_evaluations": nodes,
             "node_evaluations_per_s": rate, "cores": cores, "target_s": target_s,
-            "projected_s": projected, "kernel_bound_s": bound,
+            "projected_s": projected, "measured_reps": measured_reps,
+            "kernel_bound_s": bound,
             "kernel_share_of_projection": bound / projected,
             "load_average": list(os.getloadavg()),
             "measured": time.strftime("%Y-%m-%dT%H:%M:%S%z")}
@@ -299,13 +304,16 @@ def run_measured(cmd, env=None):
     return time.perf_counter() - t0, peak
 
 
-def bench_sweep(runs: int, workdir: Path):
-    """The Tables 2-3 sweep through the real console scripts, then its analysis."""
+def bench_sweep(runs: int, workdir: Path, reps: int = 1):
+    """The Tables 2-3 sweep through the real console scripts, then its analysis — what
+    ``make sweep RUNS=runs REPS=reps`` runs (``reps`` > 1: a sweep over seed=0..reps-1 too)."""
     bin_dir = Path(sys.executable).parent
-    out = workdir / "table2_3"
+    out = workdir / ("table2_3" if reps == 1 else f"table2_3_x{reps}")
     env = dict(os.environ, RERUN_ANALYTICS="0")
+    seeds = [f"seed={','.join(str(s) for s in range(reps))}"] if reps > 1 else []
     wall_run, peak_run = run_measured([str(bin_dir / "aoa-run"), "-m", "experiment=table2_3",
-                                       f"runs={runs}", f"out={out}", "runner.progress=log"], env)
+                                       f"runs={runs}", f"out={out}", "runner.progress=log",
+                                       *seeds], env)
     wall_an, peak_an = run_measured([str(bin_dir / "aoa-analyze"), str(out)], env)
     sim_s = write_s = 0.0
     for cell_json in out.rglob("cell.json"):
@@ -315,7 +323,7 @@ def bench_sweep(runs: int, workdir: Path):
     total = wall_run + wall_an
     cpu = sim_s + write_s
     result = {
-        "runs": runs, "cells": 20, "wall_run_s": wall_run, "wall_analysis_s": wall_an,
+        "runs": runs, "reps": reps, "cells": len(sweep_grid()[0]) * reps, "wall_run_s": wall_run, "wall_analysis_s": wall_an,
         "wall_total_s": total, "peak_rss_run_bytes": peak_run, "peak_rss_analysis_bytes": peak_an,
         "worker_simulate_cpu_s": sim_s, "worker_write_cpu_s": write_s,
         # worker seconds are summed over both workers; their shares apply to the run's wall time
@@ -328,17 +336,20 @@ def bench_sweep(runs: int, workdir: Path):
     return result
 
 
-def sweep_and_projection(result: dict, runs: int, workdir: Path | None) -> None:
-    """``result["sweep"]`` (:func:`bench_sweep`, in ``workdir`` or a temporary directory) and
+def sweep_and_projection(result: dict, runs: int, workdir: Path | None, reps: int = 1) -> None:
+    """``result["sweep"]`` (:func:`bench_sweep`, in ``workdir`` or a temporary directory;
+    with ``reps`` > 1 ``result["sweep_replications"]``, the sweep over that many seeds) and
     ``result["replications"]`` from it and ``result["batched"]``."""
-    print(f"bench: full Tables 2-3 sweep with {runs} runs per cell", flush=True)
+    print(f"bench: full Tables 2-3 sweep with {runs} runs per cell, {reps} replication(s)",
+          flush=True)
     where = workdir or Path(tempfile.mkdtemp(prefix="aoa-bench-"))
     try:
-        result["sweep"] = bench_sweep(runs, where)
+        key = "sweep" if reps == 1 else "sweep_replications"
+        result[key] = bench_sweep(runs, where, reps)
     finally:
         if workdir is None:
             shutil.rmtree(where, ignore_errors=True)
-    result["replications"] = replications_projection(result["batched"], result["sweep"])
+    result["replications"] = replications_projection(result["batched"], result[key])
 
 
 def main(argv=None):
@@ -349,6 +360,9 @@ def main(argv=None):
     ap.add_argument("--speed-runs", type=int, default=50,
                     help="runs per cell of the old-vs-new CPU comparison (bench/sweep_speed.py); 0: skip")
     ap.add_argument("--workdir", type=Path, default=None, help="where the sweep is written (default: a temp dir)")
+    ap.add_argument("--reps", type=int, default=1,
+                    help="with --only replications: measure the sweep with this many replications "
+                         "(10: `make sweep REPS=10` itself, ~50 min on 2 cores) instead of projecting from one")
     ap.add_argument("--only", choices=("deep", "replications"), default=None,
                     help="run only this section and merge it into the existing bench.json")
     args = ap.parse_args(argv)
@@ -375,7 +389,7 @@ def main(argv=None):
         result = json.loads(path.read_text()) if path.is_file() else result
         print("bench: batched throughput (100 runs deciding together)", flush=True)
         result["batched"] = bench_batched(beliefs)
-        sweep_and_projection(result, args.sweep_runs, args.workdir)
+        sweep_and_projection(result, args.sweep_runs, args.workdir, args.reps)
         path.write_text(json.dumps(result, indent=2))
         print(f"bench: wrote {path} (sections batched, sweep, replications)")
         return

@@ -60,8 +60,12 @@ def markdown(result: dict) -> str:
                          f"{'met' if proj['new'] <= 900 else 'missed'} |")
     rp = result.get("replications")
     if rp:
-        lines.append(f"| `make sweep REPS={rp['reps']}` on {rp['cores']} cores, projected: {rp['reps']} x the "
-                     f"sweep above | <= {rp['target_s'] / 60:.0f} min | {rp['projected_s'] / 60:.1f} min | "
+        how = ("measured (`python bench/bench.py --only replications --reps "
+               f"{rp['reps']}`, runs and analysis)" if rp.get("measured_reps") == rp["reps"]
+               else f"projected: {rp['reps']} x the sweep above" if rp.get("measured_reps", 1) == 1
+               else f"projected from a measured sweep of {rp['measured_reps']} replications")
+        lines.append(f"| `make sweep REPS={rp['reps']}` on {rp['cores']} cores, {how} | "
+                     f"<= {rp['target_s'] / 60:.0f} min | {rp['projected_s'] / 60:.1f} min | "
                      f"{'met' if rp['projected_s'] <= rp['target_s'] else 'missed'} |")
         lines.append(f"| the same, its LSLA look-ahead alone: {rp['node_evaluations']:.3g} node evaluations at "
                      f"{rp['node_evaluations_per_s']:.3g}/s over {rp['cores']} cores (l=4, m=7 batched, the fastest per node: a lower bound) | "
