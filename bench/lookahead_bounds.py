@@ -13,10 +13,8 @@
 """
 from __future__ import annotations
 
-import inspect
 import sys
 import time
-import types
 from pathlib import Path
 
 import numpy as np
@@ -30,17 +28,11 @@ from aoa_ipp.planners.lsla import node_objective  # noqa: E402
 
 
 def _kernel_without_atan2():
-    source = inspect.getsource(lsla_kernel)
-    swaps = {"math.atan2(dy0, dx0)": "(dy0 * 0.3 + dx0 * 0.1)", "math.atan2(dy, dx)": "(dy * 0.3 + dx * 0.1)"}
-    for old, new in swaps.items():
-        assert source.count(old) == 1
-        source = source.replace(old, new)
-    source = source.replace("from .._numba import HAVE_NUMBA, njit as _njit",
-                            "import numba\nfrom aoa_ipp._numba import NJIT_OPTIONS\n"
-                            "_njit = numba.njit(**{**NJIT_OPTIONS, 'cache': False})")
-    module = types.ModuleType("lsla_kernel_without_atan2")
-    exec(compile(source, "<kernel without atan2>", "exec"), module.__dict__)
-    return module.expand_level
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+    from tests.test_lsla_kernel import recompiled_kernel
+
+    return recompiled_kernel({"math.atan2(dy0, dx0)": "(dy0 * 0.3 + dx0 * 0.1)",
+                              "math.atan2(dy, dx)": "(dy * 0.3 + dx * 0.1)"}).expand_level
 
 
 def atan2_share(beliefs, parents: int = 343, m: int = 7, repeats: int = 5) -> dict:

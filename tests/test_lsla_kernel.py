@@ -116,26 +116,37 @@ def test_per_parent_turn_rates_equal_shared_ones():
 
 
 def every_bearing_kernel():
-    """The kernel as it was before the shared-bearing shortcut: an atan2 for every sigma
-    point and beacon (this module's source with the shortcut's condition made false),
-    compiled as the kernel is."""
+    """The engine as it was before the shared-bearing shortcut: an atan2 for every sigma
+    point and beacon (the kernel module's source with the shortcut's condition made false in
+    both implementations), compiled as the kernel is."""
+    return recompiled_kernel({"if _same(dx, dx0) and _same(dy, dy0):": "if False:"}).expand_level
+
+
+def recompiled_kernel(replacements: dict):
+    """The kernel module compiled again from its source with ``replacements`` (text: text,
+    each present), with the project's numba options but not cached (the module has no file
+    to cache beside)."""
     import inspect
     import types
 
     from aoa_ipp.planners import lsla_kernel
 
     source = inspect.getsource(lsla_kernel)
-    shortcut = "if _same(dx, dx0) and _same(dy, dy0):"
-    decorator = "from .._numba import HAVE_NUMBA, njit as _njit"
-    assert source.count(shortcut) == 1 and source.count(decorator) == 1
-    # compiled as the kernel is, but not cached (the module has no file to cache beside)
-    uncached = ("import numba\nfrom aoa_ipp._numba import NJIT_OPTIONS\n"
-                "_njit = numba.njit(**{**NJIT_OPTIONS, 'cache': False})")
-    module = types.ModuleType("lsla_kernel_every_bearing")
-    module.__file__ = "<every-bearing kernel>"
-    exec(compile(source.replace(shortcut, "if False:").replace(decorator, uncached),
-                 module.__file__, "exec"), module.__dict__)
-    return module.expand_level
+    decorator = "from .._numba import HAVE_NUMBA, njit as _njit, njit_vector as _njit_vector"
+    uncached = ("import numba\nfrom aoa_ipp._numba import NJIT_OPTIONS, NJIT_VECTOR_OPTIONS\n"
+                "HAVE_NUMBA = True\n"
+                "_njit = numba.njit(**{**NJIT_OPTIONS, 'cache': False})\n"
+                "_njit_vector = numba.njit(**{**NJIT_VECTOR_OPTIONS, 'cache': False})")
+    assert source.count(decorator) == 1
+    source = source.replace(decorator, uncached)
+    for old, new in replacements.items():
+        assert old in source
+        source = source.replace(old, new)
+    module = types.ModuleType("lsla_kernel_recompiled")
+    module.__file__ = "<recompiled kernel>"
+    module.__package__ = "aoa_ipp.planners"
+    exec(compile(source, module.__file__, "exec"), module.__dict__)
+    return module
 
 
 @pytest.mark.parametrize("redraw", [True, False])

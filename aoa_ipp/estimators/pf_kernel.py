@@ -12,7 +12,7 @@ import math
 import numpy as np
 
 from .._numba import HAVE_NUMBA, njit as _njit
-from ..planners.lsla_kernel import _wrap
+from ..kernels import wrap as _wrap
 
 __all__ = ["HAVE_NUMBA", "aoa_evaluate", "summarize", "resample_move"]
 

@@ -1,22 +1,33 @@
-"""Compiled evaluation of one LSLA tree level (numba), numerically the same UKF as :mod:`aoa_ipp.ukf`.
+"""The look-ahead engine: compiled evaluation of one tree level (numba), numerically the same
+UKF as :mod:`aoa_ipp.ukf`.
 
 For M parent beliefs and m turn rates it computes, for every child, exactly what
 :func:`aoa_ipp.ukf.predict` followed by :func:`aoa_ipp.ukf.covariance_update` compute
 (same sigma points, weights, circular means, wrapped residuals, symmetrization, and the
-same redraw convention), but node by node in compiled code: no (M, m, 7, 3, 3)
-temporaries, sigma points and their sines/cosines computed once per parent, and the
-innovation covariance solved by an unrolled Cholesky factorization. Agreement with the
-numpy path is tested to ~1e-12 relative; the numpy path stays the reference
-(``LSLA(backend="numpy")``).
+same redraw convention): no (M, m, 7, 3, 3) temporaries, sigma points and their
+sines/cosines computed once per parent, and the innovation covariance solved by an
+unrolled Cholesky factorization. Agreement with the numpy path is tested to ~1e-12
+relative; the numpy path stays the reference (``LSLA(backend="numpy")``).
 
-Shapes: mean (M, 3), cov (M, 3, 3), omegas (m,) shared by all parents (:func:`expand_nodes`:
-(M, m), a row per parent), beacons (N, B, 2) and heard (N, B) for the N runs, with parent i belonging to run ``i // parents_per_run``. Outputs: predicted means
-(M, m, 3); predicted and updated covariances (M, m, 3, 3) — only with ``store_cov``, else
-empty (the leaf level needs none); the distance to the nearest heard beacon (M, m) (+inf
-with none heard); and per child (M, m): det of the predicted covariance, det and trace of
-the updated one, and whether each of the two is positive definite (closed-form Cholesky).
-A parent whose covariance is not positive definite yields NaN children, flagged not PD;
-without ``need_update`` the updated quantities are NaN / False.
+Two implementations compute the same bits:
+
+- :func:`expand_level` and :func:`expand_nodes`, the engine every planner uses, lay a block
+  of children out as structure of arrays (node index last) and run every step of the UKF as
+  a loop across the block's nodes, which LLVM vectorizes; only libm's ``atan2``, ``cos`` and
+  ``sin`` stay scalar calls. Each node sees the operations of the node-by-node kernel in the
+  same order, without ``fastmath``, so the results are bit for bit the same.
+- :func:`expand_scalar`, the node-by-node kernel, is the engine's exact slow path and its
+  oracle in the tests.
+
+Shapes: mean (M, 3), cov (M, 3, 3), omegas (m,) shared by all parents (:func:`expand_nodes`
+and :func:`expand_scalar`: (M, m), a row per parent, or (1, m) shared), beacons (N, B, 2)
+and heard (N, B) for the N runs, with parent i belonging to run ``i // parents_per_run``.
+Outputs: predicted means (M, m, 3); predicted and updated covariances (M, m, 3, 3) — only
+with ``store_cov``, else empty (the leaf level needs none); the distance to the nearest
+heard beacon (M, m) (+inf with none heard); and per child (M, m): det of the predicted
+covariance, det and trace of the updated one, and whether each of the two is positive
+definite (closed-form Cholesky). A parent whose covariance is not positive definite yields
+NaN children, flagged not PD; without ``need_update`` the updated quantities are NaN / False.
 """
 from __future__ import annotations
 
@@ -24,90 +35,17 @@ import math
 
 import numpy as np
 
-from .._numba import HAVE_NUMBA, njit as _njit
-
-TWO_PI = 2.0 * math.pi
-
-
-@_njit
-def _wrap(a):
-    # identical to aoa_ipp.angles.wrap; the common case (already wrapped) costs one compare
-    if -math.pi <= a < math.pi:
-        return a
-    if not -TWO_PI < a < TWO_PI:
-        a = np.fmod(a, TWO_PI)
-    if a >= math.pi:
-        return a - TWO_PI
-    if a < -math.pi:
-        return a + TWO_PI
-    return a
-
-
-@_njit
-def _same(a, b):
-    """a and b are the same float (zeros of the same sign; NaN is never the same)."""
-    return a == b and (a != 0.0 or math.copysign(1.0, a) == math.copysign(1.0, b))
-
-
-@_njit
-def _chol3(s, A, L):
-    """Lower Cholesky factor of s*A (3x3) into L; False if not positive definite."""
-    a00 = s * A[0, 0]
-    if not a00 > 0.0:
-        return False
-    l00 = math.sqrt(a00)
-    l10 = s * A[1, 0] / l00
-    l20 = s * A[2, 0] / l00
-    r11 = s * A[1, 1] - l10 * l10
-    if not r11 > 0.0:
-        return False
-    l11 = math.sqrt(r11)
-    l21 = (s * A[2, 1] - l20 * l10) / l11
-    r22 = s * A[2, 2] - l20 * l20 - l21 * l21
-    if not r22 > 0.0:
-        return False
-    l22 = math.sqrt(r22)
-    L[0, 0] = l00; L[1, 0] = l10; L[2, 0] = l20
-    L[0, 1] = 0.0; L[1, 1] = l11; L[2, 1] = l21
-    L[0, 2] = 0.0; L[1, 2] = 0.0; L[2, 2] = l22
-    return math.isfinite(l10) and math.isfinite(l20) and math.isfinite(l21)
-
-
-@_njit
-def _sigma(mean, L, pts):
-    for c in range(3):
-        pts[0, c] = mean[c]
-    for k in range(3):
-        for c in range(3):
-            pts[1 + k, c] = mean[c] + L[c, k]
-            pts[4 + k, c] = mean[c] - L[c, k]
-    for i in range(7):
-        pts[i, 2] = _wrap(pts[i, 2])
-
-
-@_njit
-def _symmetrize_into(A, out):
-    """out = (A + A^T) / 2 for 3x3 A (the symmetrization of aoa_ipp.ukf.symmetrize)."""
-    for a in range(3):
-        for b in range(a, 3):
-            v = 0.5 * (A[a, b] + A[b, a])
-            out[a, b] = v
-            out[b, a] = v
-
-
-@_njit
-def _det3(A):
-    return (A[0, 0] * (A[1, 1] * A[2, 2] - A[1, 2] * A[2, 1])
-            - A[0, 1] * (A[1, 0] * A[2, 2] - A[1, 2] * A[2, 0])
-            + A[0, 2] * (A[1, 0] * A[2, 1] - A[1, 1] * A[2, 0]))
+from .._numba import HAVE_NUMBA, njit as _njit, njit_vector as _njit_vector
+from ..kernels import (chol3 as _chol3, det3 as _det3, same as _same, sigma as _sigma,
+                       symmetrize_into as _symmetrize_into, wrap as _wrap, wrap_near, wrap_near_ok)
 
 
 @_njit
 def expand_level(mean, cov, omegas, beacons, heard, parents_per_run,
                  V, T, qdiag, sigma2, sigma2_min, wm, wc, lam, redraw, need_update, store_cov):
     """The m children of every parent, all parents sharing the turn rates ``omegas`` (m,)."""
-    return _expand(mean, cov, omegas.reshape(1, omegas.shape[0]), beacons, heard, parents_per_run,
-                   V, T, qdiag, sigma2, sigma2_min, wm, wc, lam, redraw, need_update, store_cov)
+    return _expand_soa(mean, cov, omegas.reshape(1, omegas.shape[0]), beacons, heard, parents_per_run,
+                       V, T, qdiag, sigma2, sigma2_min, wm, wc, lam, redraw, need_update, store_cov)
 
 
 @_njit
@@ -115,13 +53,15 @@ def expand_nodes(mean, cov, omegas, beacons, heard, parents_per_run,
                  V, T, qdiag, sigma2, sigma2_min, wm, wc, lam, redraw, need_update, store_cov):
     """Like :func:`expand_level` with turn rates of its own for every parent: ``omegas`` (M, m)
     (row i for parent i). Deep searches use it to hold a node's turn rate (m = 1)."""
-    return _expand(mean, cov, omegas, beacons, heard, parents_per_run,
-                   V, T, qdiag, sigma2, sigma2_min, wm, wc, lam, redraw, need_update, store_cov)
+    return _expand_soa(mean, cov, omegas, beacons, heard, parents_per_run,
+                       V, T, qdiag, sigma2, sigma2_min, wm, wc, lam, redraw, need_update, store_cov)
 
 
 @_njit
-def _expand(mean, cov, omegas, beacons, heard, parents_per_run,
-            V, T, qdiag, sigma2, sigma2_min, wm, wc, lam, redraw, need_update, store_cov):
+def expand_scalar(mean, cov, omegas, beacons, heard, parents_per_run,
+                  V, T, qdiag, sigma2, sigma2_min, wm, wc, lam, redraw, need_update, store_cov):
+    """The exact slow path of the engine, node by node: :func:`expand_nodes`' arguments and
+    results, bit for bit. Kept as the oracle of the vectorized engine (tests)."""
     M = mean.shape[0]
     m = omegas.shape[1]
     shared = omegas.shape[0] == 1
@@ -318,4 +258,382 @@ def _expand(mean, cov, omegas, beacons, heard, parents_per_run,
             pd_upd[i, j] = _chol3(1.0, Pu, Lc)
             if store_cov:
                 p_upd[i, j] = Pu
+    return m_pred, p_pred, p_upd, clearance, det_pred, det_upd, tr_upd, pd_pred, pd_upd
+
+
+# --------------------------------------------------------------------------------------
+# The vectorized engine: the same arithmetic as _expand_scalar, laid out as structure of
+# arrays over a block of children so that LLVM vectorizes every loop across nodes. Each
+# node sees exactly the operations of the scalar kernel in the same order (no fastmath, no
+# reassociation), so the results agree bit for bit; only libm's atan2, cos and sin remain
+# scalar calls. Wraps go through wrap_near (two selects) and fall back to wrap for any
+# argument outside (-2 pi, 2 pi).
+
+#: children evaluated together: a block holds the children of ``max(1, BLOCK // m)`` parents
+BLOCK = 256
+
+
+@_njit_vector
+def _wrap_block(raw, out, n):
+    """out[:n] = wrap(raw[:n]), vectorized where every argument lies in (-2 pi, 2 pi)."""
+    bad = 0
+    for t in range(n):
+        a = raw[t]
+        out[t] = wrap_near(a)
+        bad += 0 if wrap_near_ok(a) else 1
+    if bad:
+        for t in range(n):
+            if not wrap_near_ok(raw[t]):
+                out[t] = _wrap(raw[t])
+
+
+@_njit_vector
+def _chol_block(s, A, L, ok, n):
+    """chol3(s, A[:, :, t], L[:, :, t]) for t < n, branch-free: ok[t] is chol3's answer; L
+    holds its factor where ok[t] (elsewhere whatever the same formulas give)."""
+    for t in range(n):
+        a00 = s * A[0, 0, t]
+        l00 = math.sqrt(a00)
+        l10 = s * A[1, 0, t] / l00
+        l20 = s * A[2, 0, t] / l00
+        r11 = s * A[1, 1, t] - l10 * l10
+        l11 = math.sqrt(r11)
+        l21 = (s * A[2, 1, t] - l20 * l10) / l11
+        r22 = s * A[2, 2, t] - l20 * l20 - l21 * l21
+        l22 = math.sqrt(r22)
+        L[0, 0, t] = l00; L[1, 0, t] = l10; L[2, 0, t] = l20
+        L[0, 1, t] = 0.0; L[1, 1, t] = l11; L[2, 1, t] = l21
+        L[0, 2, t] = 0.0; L[1, 2, t] = 0.0; L[2, 2, t] = l22
+        ok[t] = ((a00 > 0.0) & (r11 > 0.0) & (r22 > 0.0) & math.isfinite(l10)
+                 & math.isfinite(l20) & math.isfinite(l21))
+
+
+@_njit_vector
+def _sym_det_block(Pb, P, det, n):
+    """P = (Pb + Pb^T) / 2 and det[t] = det3(P[:, :, t]) for t < n."""
+    for a in range(3):
+        for b in range(a, 3):
+            for t in range(n):
+                v = 0.5 * (Pb[a, b, t] + Pb[b, a, t])
+                P[a, b, t] = v
+                P[b, a, t] = v
+    for t in range(n):
+        det[t] = (P[0, 0, t] * (P[1, 1, t] * P[2, 2, t] - P[1, 2, t] * P[2, 1, t])
+                  - P[0, 1, t] * (P[1, 0, t] * P[2, 2, t] - P[1, 2, t] * P[2, 0, t])
+                  + P[0, 2, t] * (P[1, 0, t] * P[2, 1, t] - P[1, 1, t] * P[2, 0, t]))
+
+
+@_njit_vector
+def _cov_block(wc, D, E, out, n):
+    """out[a, b, t] = sum_s wc[s] D[s, a, t] E[s, b, t] (summed in the order s = 0..6)."""
+    for a in range(out.shape[0]):
+        for b in range(out.shape[1]):
+            for t in range(n):
+                out[a, b, t] = 0.0
+            for s in range(7):
+                w = wc[s]
+                for t in range(n):
+                    out[a, b, t] += w * D[s, a, t] * E[s, b, t]
+
+
+@_njit_vector
+def _expand_soa(mean, cov, omegas, beacons, heard, parents_per_run,
+                V, T, qdiag, sigma2, sigma2_min, wm, wc, lam, redraw, need_update, store_cov):
+    M = mean.shape[0]
+    m = omegas.shape[1]
+    R = omegas.shape[0]
+    shared = R == 1
+    B = beacons.shape[1]
+    n_lam = 3.0 + lam
+    nan = math.nan
+    TV = T * V
+    m_pred = np.empty((M, m, 3))
+    Mc = M if store_cov else 0
+    p_pred = np.empty((Mc, m, 3, 3))
+    p_upd = np.empty((Mc, m, 3, 3))
+    clearance = np.empty((M, m))
+    det_pred = np.full((M, m), nan)
+    det_upd = np.full((M, m), nan)
+    tr_upd = np.full((M, m), nan)
+    pd_pred = np.zeros((M, m), dtype=np.bool_)
+    pd_upd = np.zeros((M, m), dtype=np.bool_)
+    cos_half = np.empty((R, m))
+    sin_half = np.empty((R, m))
+    for r in range(R):
+        for j in range(m):
+            cos_half[r, j] = math.cos(0.5 * T * omegas[r, j])
+            sin_half[r, j] = math.sin(0.5 * T * omegas[r, j])
+    PB = max(1, BLOCK // m)
+    NB = PB * m
+    # parents of a block: sigma points, sines/cosines of their headings, their run's beacons
+    Lpar = np.empty((3, 3))
+    pts = np.empty((7, 3))
+    pok = np.zeros(PB, dtype=np.bool_)
+    par_pts = np.zeros((7, 3, PB))
+    par_c = np.zeros((7, PB))
+    par_s = np.zeros((7, PB))
+    par_w = np.empty((m, PB))
+    par_ch = np.empty((m, PB))
+    par_sh = np.empty((m, PB))
+    # children of a block, node index last: child t = j * pb + p is turn rate j of parent p
+    X = np.empty((7, 3, NB))      # the update's sigma points
+    bx = np.empty((B, NB))
+    by = np.empty((B, NB))
+    hb = np.empty((B, NB))
+    Y = np.empty((7, 3, NB))      # propagated sigma points
+    D = np.empty((7, 3, NB))      # their residuals
+    mu = np.empty((3, NB))
+    raw = np.empty(NB)
+    tmp = np.empty(NB)
+    acc = np.empty(NB)
+    near = np.empty(NB)
+    Pb = np.empty((3, 3, NB))
+    Pp = np.empty((3, 3, NB))
+    Pu = np.empty((3, 3, NB))
+    Lc = np.empty((3, 3, NB))
+    dpred = np.empty(NB)
+    dupd = np.empty(NB)
+    okp = np.empty(NB, dtype=np.bool_)
+    oku = np.empty(NB, dtype=np.bool_)
+    okr = np.empty(NB, dtype=np.bool_)
+    valid = np.empty(NB, dtype=np.bool_)
+    H = np.empty((7, NB))
+    Z = np.empty((7, NB))
+    dz = np.empty((7, B, NB))
+    S = np.empty((B, B, NB))
+    Pxz = np.empty((3, B, NB))
+    Ls = np.empty((B, B, NB))
+    K = np.empty((3, B, NB))
+    KS = np.empty((3, B, NB))
+    for i0 in range(0, M, PB):
+        pb = min(PB, M - i0)
+        nb = pb * m
+        # --- parents (scalar: Cholesky factor, sigma points, libm cos and sin)
+        for p in range(pb):
+            i = i0 + p
+            pok[p] = _chol3(n_lam, cov[i], Lpar)
+            if pok[p]:
+                _sigma(mean[i], Lpar, pts)
+            else:
+                pts[:] = 0.0
+            for s in range(7):
+                for c in range(3):
+                    par_pts[s, c, p] = pts[s, c]
+                par_c[s, p] = math.cos(pts[s, 2])
+                par_s[s, p] = math.sin(pts[s, 2])
+            row = 0 if shared else i
+            for j in range(m):
+                par_w[j, p] = omegas[row, j]
+                par_ch[j, p] = cos_half[row, j]
+                par_sh[j, p] = sin_half[row, j]
+            run = i // parents_per_run
+            for bb in range(B):
+                for j in range(m):
+                    bx[bb, j * pb + p] = beacons[run, bb, 0]
+                    by[bb, j * pb + p] = beacons[run, bb, 1]
+                    hb[bb, j * pb + p] = 1.0 if heard[run, bb] else 0.0
+        # --- predict: Eq. 1 on every sigma point (cos/sin(phi + T w / 2) by the addition
+        # formula), weighted mean with the circular heading mean, covariance plus Q
+        for s in range(7):
+            for j in range(m):
+                o = j * pb
+                for p in range(pb):
+                    Y[s, 0, o + p] = par_pts[s, 0, p] + TV * (par_c[s, p] * par_ch[j, p] - par_s[s, p] * par_sh[j, p])
+                    Y[s, 1, o + p] = par_pts[s, 1, p] + TV * (par_s[s, p] * par_ch[j, p] + par_c[s, p] * par_sh[j, p])
+                    raw[o + p] = par_pts[s, 2, p] + T * par_w[j, p]
+            _wrap_block(raw, Y[s, 2], nb)
+        for t in range(nb):
+            mu[0, t] = 0.0
+            mu[1, t] = 0.0
+            acc[t] = 0.0
+        for s in range(7):
+            ws = wm[s]
+            for t in range(nb):
+                mu[0, t] += Y[s, 0, t] * ws
+                mu[1, t] += Y[s, 1, t] * ws
+                raw[t] = Y[s, 2, t] - Y[0, 2, t]
+            _wrap_block(raw, tmp, nb)
+            for t in range(nb):
+                acc[t] += tmp[t] * ws
+        for t in range(nb):
+            raw[t] = Y[0, 2, t] + acc[t]
+        _wrap_block(raw, mu[2], nb)
+        for s in range(7):
+            for t in range(nb):
+                D[s, 0, t] = Y[s, 0, t] - mu[0, t]
+                D[s, 1, t] = Y[s, 1, t] - mu[1, t]
+                raw[t] = Y[s, 2, t] - mu[2, t]
+            _wrap_block(raw, D[s, 2], nb)
+        _cov_block(wc, D, D, Pb, nb)
+        for a in range(3):
+            qa = qdiag[a]
+            for t in range(nb):
+                Pb[a, a, t] += qa
+        _sym_det_block(Pb, Pp, dpred, nb)
+        _chol_block(1.0, Pp, Lc, okp, nb)
+        for t in range(nb):
+            near[t] = math.inf
+        for bb in range(B):
+            for t in range(nb):
+                dist = math.sqrt((bx[bb, t] - mu[0, t]) ** 2 + (by[bb, t] - mu[1, t]) ** 2)
+                near[t] = dist if (hb[bb, t] != 0.0) & (dist < near[t]) else near[t]
+        # --- covariance-only update, R at the predicted mean
+        if need_update:
+            for j in range(m):
+                for p in range(pb):
+                    valid[j * pb + p] = pok[p]
+            if redraw:
+                _chol_block(n_lam, Pp, Lc, okr, nb)
+                for t in range(nb):
+                    valid[t] = valid[t] & okr[t]
+                for c in range(3):
+                    for t in range(nb):
+                        X[0, c, t] = mu[c, t]
+                    for k in range(3):
+                        for t in range(nb):
+                            X[1 + k, c, t] = mu[c, t] + Lc[c, k, t]
+                            X[4 + k, c, t] = mu[c, t] - Lc[c, k, t]
+                for s in range(7):
+                    for t in range(nb):
+                        raw[t] = X[s, 2, t]
+                    _wrap_block(raw, X[s, 2], nb)
+            else:
+                for s in range(7):
+                    for c in range(3):
+                        for t in range(nb):
+                            X[s, c, t] = Y[s, c, t]
+            for s in range(7):
+                for t in range(nb):
+                    D[s, 0, t] = X[s, 0, t] - mu[0, t]
+                    D[s, 1, t] = X[s, 1, t] - mu[1, t]
+                    raw[t] = X[s, 2, t] - mu[2, t]
+                _wrap_block(raw, D[s, 2], nb)
+            for bb in range(B):
+                # bearings of the sigma points (libm atan2, scalar); redrawn points 3 and 6
+                # differ from the mean in phi only: the same atan2 input, computed once
+                for t in range(nb):
+                    dx0 = bx[bb, t] - X[0, 0, t]
+                    dy0 = by[bb, t] - X[0, 1, t]
+                    h0 = math.atan2(dy0, dx0)
+                    H[0, t] = h0
+                    for s in range(1, 7):
+                        dx = bx[bb, t] - X[s, 0, t]
+                        dy = by[bb, t] - X[s, 1, t]
+                        if _same(dx, dx0) and _same(dy, dy0):
+                            H[s, t] = h0
+                        else:
+                            H[s, t] = math.atan2(dy, dx)
+                for s in range(7):
+                    for t in range(nb):
+                        raw[t] = H[s, t] - X[s, 2, t]
+                    _wrap_block(raw, Z[s], nb)
+                for t in range(nb):
+                    acc[t] = 0.0
+                for s in range(7):
+                    ws = wm[s]
+                    for t in range(nb):
+                        raw[t] = Z[s, t] - Z[0, t]
+                    _wrap_block(raw, tmp, nb)
+                    for t in range(nb):
+                        acc[t] += tmp[t] * ws
+                for t in range(nb):
+                    raw[t] = Z[0, t] + acc[t]
+                _wrap_block(raw, tmp, nb)  # zhat
+                for s in range(7):
+                    for t in range(nb):
+                        raw[t] = Z[s, t] - tmp[t]
+                    _wrap_block(raw, dz[s, bb], nb)
+                    for t in range(nb):
+                        dz[s, bb, t] = dz[s, bb, t] * hb[bb, t]
+            _cov_block(wc, dz, dz, S, nb)
+            for a in range(B):
+                for t in range(nb):
+                    r_a = sigma2 * ((bx[a, t] - mu[0, t]) ** 2 + (by[a, t] - mu[1, t]) ** 2) + sigma2_min
+                    S[a, a, t] += r_a if hb[a, t] != 0.0 else 1.0
+            _cov_block(wc, D, dz, Pxz, nb)
+            # K = Pxz S^-1 through the Cholesky factor of S (S K^T = Pxz^T)
+            for c in range(B):
+                for t in range(nb):
+                    acc[t] = S[c, c, t]
+                for k in range(c):
+                    for t in range(nb):
+                        acc[t] -= Ls[c, k, t] * Ls[c, k, t]
+                for t in range(nb):
+                    valid[t] = valid[t] & (acc[t] > 0.0)
+                    Ls[c, c, t] = math.sqrt(acc[t])
+                for r in range(c + 1, B):
+                    for t in range(nb):
+                        acc[t] = S[r, c, t]
+                    for k in range(c):
+                        for t in range(nb):
+                            acc[t] -= Ls[r, k, t] * Ls[c, k, t]
+                    for t in range(nb):
+                        Ls[r, c, t] = acc[t] / Ls[c, c, t]
+            for a in range(3):
+                for r in range(B):  # forward: Ls y = Pxz[a]
+                    for t in range(nb):
+                        acc[t] = Pxz[a, r, t]
+                    for k in range(r):
+                        for t in range(nb):
+                            acc[t] -= Ls[r, k, t] * K[a, k, t]
+                    for t in range(nb):
+                        K[a, r, t] = acc[t] / Ls[r, r, t]
+                for r in range(B - 1, -1, -1):  # backward: Ls^T x = y
+                    for t in range(nb):
+                        acc[t] = K[a, r, t]
+                    for k in range(r + 1, B):
+                        for t in range(nb):
+                            acc[t] -= Ls[k, r, t] * K[a, k, t]
+                    for t in range(nb):
+                        K[a, r, t] = acc[t] / Ls[r, r, t]
+            for a in range(3):
+                for b in range(B):
+                    for t in range(nb):
+                        acc[t] = 0.0
+                    for k in range(B):
+                        for t in range(nb):
+                            acc[t] += K[a, k, t] * S[k, b, t]
+                    for t in range(nb):
+                        KS[a, b, t] = acc[t]
+            for a in range(3):
+                for b in range(3):
+                    for t in range(nb):
+                        acc[t] = 0.0
+                    for k in range(B):
+                        for t in range(nb):
+                            acc[t] += KS[a, k, t] * K[b, k, t]
+                    for t in range(nb):
+                        Pb[a, b, t] = Pp[a, b, t] - acc[t]
+            _sym_det_block(Pb, Pu, dupd, nb)
+            _chol_block(1.0, Pu, Lc, oku, nb)
+        # --- write the block's children
+        for p in range(pb):
+            i = i0 + p
+            if not pok[p]:
+                m_pred[i] = nan
+                clearance[i] = nan
+                if store_cov:
+                    p_pred[i] = nan
+                    p_upd[i] = nan
+                continue
+            for j in range(m):
+                t = j * pb + p
+                for c in range(3):
+                    m_pred[i, j, c] = mu[c, t]
+                clearance[i, j] = near[t]
+                det_pred[i, j] = dpred[t]
+                pd_pred[i, j] = okp[t]
+                if store_cov:
+                    for a in range(3):
+                        for b in range(3):
+                            p_pred[i, j, a, b] = Pp[a, b, t]
+                    p_upd[i, j] = nan
+                if need_update and valid[t]:
+                    det_upd[i, j] = dupd[t]
+                    tr_upd[i, j] = Pu[0, 0, t] + Pu[1, 1, t] + Pu[2, 2, t]
+                    pd_upd[i, j] = oku[t]
+                    if store_cov:
+                        for a in range(3):
+                            for b in range(3):
+                                p_upd[i, j, a, b] = Pu[a, b, t]
     return m_pred, p_pred, p_upd, clearance, det_pred, det_upd, tr_upd, pd_pred, pd_upd

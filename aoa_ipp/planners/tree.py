@@ -46,7 +46,7 @@ from .belief_search import (BeliefSearch, beacons_at, belief_arrays, branch_cost
                             feasible, finish, kernel_constants)
 from .lsla import node_objective
 from .._numba import njit as _njit
-from .lsla_kernel import _chol3, _wrap
+from ..kernels import chol3 as _chol3, wrap as _wrap
 
 
 @dataclass(frozen=True)

@@ -1,0 +1,165 @@
+"""The look-ahead engine against its exact slow path, side by side in one process, and its
+distance from the machine's floating-point floor.
+
+Both compute the same bits (tests/test_engine.py): the vectorized engine
+(``lsla_kernel.expand_nodes``, structure of arrays across a block of nodes) and the
+node-by-node kernel (``lsla_kernel.expand_scalar``). On a leaf level of LSLA l = 4, m = 7
+(2401 children per vehicle) for 50 vehicles deciding together, and for whole decisions,
+each timing is the median of interleaved repeats with its 25th-75th percentiles; the load
+average is recorded with the numbers.
+
+The roofline: :func:`flops_per_node` counts the floating-point operations of one node (a
+prediction and the covariance-only update with B heard beacons) from the kernel's formulas,
+not counting the libm calls (atan2 per distinct sigma-point bearing, cos and sin per parent
+sigma point) nor the comparisons of the wraps; the floor is those flops at 16
+double-precision flops per cycle (two 8-wide FMA units) at the clock /proc/cpuinfo reports.
+
+    python bench/engine.py            # prints the section; `python bench/bench.py --only engine`
+                                      # merges it into bench/results/bench.json
+"""
+from __future__ import annotations
+
+import os
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from bench import MODEL, UKF, one, realistic_beliefs  # noqa: E402
+
+from aoa_ipp.planners import lsla_kernel, make_planner  # noqa: E402
+
+FLOPS_PER_CYCLE = 16  # AVX-512: two 8-wide fused multiply-add units count 16 operations
+
+
+def flops_per_node(B: int = 3, m: int = 7, redraw: bool = True) -> dict:
+    """Floating-point operations of one child node, by stage, from the kernel's formulas."""
+    predict = {
+        "propagate (Eq. 1 on 7 sigma points)": 7 * (5 + 5 + 2),
+        "weighted mean, circular heading mean": 7 * 4 + 7 * 3 + 1,
+        "residuals": 7 * 3,
+        "covariance (9 entries x 7 terms) + Q": 9 * 7 * 3 + 3,
+        "symmetrize, det, Cholesky test": 12 + 14 + 18,
+        "clearance": B * 6,
+    }
+    update = {
+        "redraw: Cholesky, sigma points": (18 + 18) if redraw else 0,
+        "residuals": 7 * 3,
+        "bearings, circular mean, residuals": B * (7 * 2 + 7 + 7 * 3 + 1 + 7 * 2),
+        "S (B x B x 7 terms) + R": B * B * 7 * 3 + B * 7,
+        "Pxz (3 x B x 7 terms)": 3 * B * 7 * 3,
+        "Cholesky of S, solve for K": (B * (B + 1) * (2 * B + 1)) // 3 + 3 * 2 * B * B,
+        "K S, P - K S K^T": 3 * B * B * 2 + 9 * (B * 2 + 1),
+        "symmetrize, det, trace, Cholesky test": 12 + 14 + 2 + 18,
+    }
+    parent = (15 + 18) / m  # the parent's Cholesky factor and sigma points, shared by m children
+    total = sum(predict.values()) + sum(update.values()) + parent
+    return {"beacons": B, "m": m, "predict": predict, "update": update,
+            "parent_share": parent, "total": total,
+            "libm_calls": {"atan2": B * (5 if redraw else 7), "cos_sin_parent_share": 14 / m}}
+
+
+def clock_ghz() -> float | None:
+    try:
+        mhz = [float(line.split(":")[1]) for line in Path("/proc/cpuinfo").read_text().splitlines()
+               if line.startswith("cpu MHz")]
+    except OSError:
+        return None
+    return max(mhz) / 1e3 if mhz else None
+
+
+def _stats(times) -> dict:
+    q25, q50, q75 = np.percentile(times, [25, 50, 75])
+    return {"median_s": float(q50), "p25_s": float(q25), "p75_s": float(q75), "repeats": len(times)}
+
+
+def interleaved(fns: dict, repeats: int) -> dict:
+    """Each function called ``repeats`` times, in turn, after one warm-up call each."""
+    for fn in fns.values():
+        fn()
+    times = {name: [] for name in fns}
+    for _ in range(repeats):
+        for name, fn in fns.items():
+            t0 = time.perf_counter()
+            fn()
+            times[name].append(time.perf_counter() - t0)
+    return {name: _stats(t) for name, t in times.items()}
+
+
+def leaf_level(beliefs, parents: int = 343, m: int = 7, repeats: int = 15) -> dict:
+    """ns per node of a leaf level (l = 4, m = 7: 343 parents per vehicle), engine vs slow path."""
+    mean = np.repeat(beliefs.mean, parents, axis=0)
+    cov = np.repeat(beliefs.cov, parents, axis=0)
+    heard = np.asarray(beliefs.heard, dtype=bool)
+    beacons = np.where(heard[..., None], beliefs.beacons, 0.0)
+    omegas = np.linspace(-MODEL.omega_max, MODEL.omega_max, m).reshape(1, m)
+    wm, wc = UKF.weights
+    args = (mean, cov, omegas, beacons, heard, parents, MODEL.V, MODEL.T, np.diag(MODEL.Q).copy(),
+            MODEL.sigma2, MODEL.sigma2_min, wm, wc, UKF.lam, UKF.redraw, True, False)
+    same = all(a.tobytes() == b.tobytes() for a, b in
+               zip(lsla_kernel.expand_nodes(*args), lsla_kernel.expand_scalar(*args)))
+    stats = interleaved({"engine": lambda: lsla_kernel.expand_nodes(*args),
+                         "slow_path": lambda: lsla_kernel.expand_scalar(*args)}, repeats)
+    nodes = mean.shape[0] * m
+    ns = {name: 1e9 * s["median_s"] / nodes for name, s in stats.items()}
+    return {"vehicles": int(beliefs.mean.shape[0]), "nodes": int(nodes), "bit_identical": bool(same),
+            "ns_per_node": ns, "ns_per_node_p25_p75": {
+                name: [1e9 * s["p25_s"] / nodes, 1e9 * s["p75_s"] / nodes] for name, s in stats.items()},
+            "speedup": ns["slow_path"] / ns["engine"]}
+
+
+def _with_kernel(planner, kernel):
+    """Run ``planner``'s decisions with the engine swapped for ``kernel`` (the level kernel's
+    entry point the LSLA planner calls)."""
+    from aoa_ipp.planners import lsla
+
+    def decide(belief):
+        saved = lsla.expand_level
+        lsla.expand_level = kernel
+        try:
+            return planner.decide(None, belief, MODEL, UKF)
+        finally:
+            lsla.expand_level = saved
+    return decide
+
+
+def decisions(beliefs, repeats: int = 15) -> list[dict]:
+    """Whole LSLA l = 4, m = 7 decisions, one vehicle and 50 together, engine vs slow path."""
+    def scalar_level(mean, cov, omegas, *rest):
+        return lsla_kernel.expand_scalar(mean, cov, omegas.reshape(1, -1), *rest)
+
+    planner = make_planner("lsla", l=4, m=7)
+    rows = []
+    for label, belief in (("one vehicle", one(beliefs)), (f"{beliefs.mean.shape[0]} vehicles", beliefs)):
+        engine = _with_kernel(planner, lsla_kernel.expand_level)
+        slow = _with_kernel(planner, scalar_level)
+        a, b = engine(belief)[0], slow(belief)[0]
+        same = bool(np.array_equal(a.omega, b.omega) and a.cost.tobytes() == b.cost.tobytes())
+        stats = interleaved({"engine": lambda: engine(belief), "slow_path": lambda: slow(belief)}, repeats)
+        rows.append({"case": label, "l": 4, "m": 7, "same_decision": same,
+                     "ms_per_decision": {k: 1e3 * s["median_s"] / belief.mean.shape[0] for k, s in stats.items()},
+                     "stats": stats, "speedup": stats["slow_path"]["median_s"] / stats["engine"]["median_s"]})
+    return rows
+
+
+def measure(vehicles: int = 50) -> dict:
+    beliefs = realistic_beliefs(vehicles)
+    leaf = leaf_level(beliefs)
+    flops = flops_per_node()
+    ghz = clock_ghz()
+    floor_ns = flops["total"] / (FLOPS_PER_CYCLE * ghz) if ghz else None
+    return {"measured": time.strftime("%Y-%m-%dT%H:%M:%S%z"), "load_average": os.getloadavg(),
+            "leaf_level": leaf, "decisions": decisions(beliefs),
+            "roofline": {"flops_per_node": flops, "clock_ghz": ghz, "flops_per_cycle": FLOPS_PER_CYCLE,
+                         "floor_ns_per_node": floor_ns,
+                         "ns_per_node": leaf["ns_per_node"]["engine"],
+                         "ratio_to_floor": leaf["ns_per_node"]["engine"] / floor_ns if floor_ns else None}}
+
+
+if __name__ == "__main__":
+    import json
+
+    print(json.dumps(measure(), indent=2))
