@@ -14,7 +14,7 @@ reported with each median.
     python bench/bench.py --only deep     # only the deep planners (tree, cem), merged into
                                           # the existing bench.json
     python bench/bench.py --only replications  # batched throughput, the sweep, and what they
-                                          # imply for `make sweep REPS=10` (issue 11), merged
+                                          # imply for `make sweep REPLICATIONS=10`, merged
     python bench/bench.py --only replications --reps 10  # the same, measuring REPS=10 itself
 """
 from __future__ import annotations
@@ -352,6 +352,15 @@ def sweep_and_projection(result: dict, runs: int, workdir: Path | None, reps: in
     result["replications"] = replications_projection(result["batched"], result[key])
 
 
+def stamp(result: dict, *sections: str) -> None:
+    """Record when (and at what load) ``sections`` of ``result`` were measured, in
+    ``result["dates"]``: a merged section keeps its own date (``bench/report.py`` prints it)."""
+    dates = result.setdefault("dates", {})
+    for s in sections:
+        dates[s] = {"measured": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
+                    "load_average": list(os.getloadavg())}
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--out", type=Path, default=ROOT / "bench" / "results")
@@ -389,7 +398,9 @@ def main(argv=None):
         result = json.loads(path.read_text()) if path.is_file() else result
         print("bench: batched throughput (100 runs deciding together)", flush=True)
         result["batched"] = bench_batched(beliefs)
+        stamp(result, "batched")
         sweep_and_projection(result, args.sweep_runs, args.workdir, args.reps)
+        stamp(result, "sweep" if args.reps == 1 else "sweep_replications")
         path.write_text(json.dumps(result, indent=2))
         print(f"bench: wrote {path} (sections batched, sweep, replications)")
         return
@@ -401,9 +412,11 @@ def main(argv=None):
     result["batched"] = bench_batched(beliefs)
     print("bench: RIG replan time vs samples", flush=True)
     result["rig"] = bench_rig(beliefs)
+    stamp(result, "lsla_latency", "filterpy_comparison", "batched", "rig")
     decision_time_figure(result["lsla_latency"], result["rig"], args.out / "decision_time.png")
     if not args.skip_sweep:
         sweep_and_projection(result, args.sweep_runs, args.workdir)
+        stamp(result, "sweep")
     if args.speed_runs:
         import sweep_speed
 

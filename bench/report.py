@@ -1,91 +1,220 @@
-"""Render bench/results/bench.json as the README's performance table (against the targets)."""
+"""Render ``bench/results/bench.json`` as performance tables (against the targets).
+
+    python bench/report.py                 # every row, with the date and load of each
+    python bench/report.py --update        # rewrite the tables of README.md and docs/PERFORMANCE.md
+    python bench/report.py --check         # exit 1 when either differs from bench.json
+
+README.md holds the rows of one date (the most recent in bench.json), so that its numbers
+were measured on the same host on the same day; docs/PERFORMANCE.md holds every row with the
+date and load average it was measured at. Both tables sit between the marker comments
+``<!-- bench-table:begin -->`` and ``<!-- bench-table:end -->`` and are written only here.
+
+A section's date and load come from ``bench.json``: the section's own ``measured`` and
+``load_average`` (``deep``, ``sweep_speed``, ``replications``), else ``dates[section]``, else
+the file's ``started`` (the run of ``make bench`` that wrote the section).
+"""
 from __future__ import annotations
 
+import argparse
 import json
 import sys
+from dataclasses import dataclass
 from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+BENCH_JSON = ROOT / "bench" / "results" / "bench.json"
+README = ROOT / "README.md"
+PERFORMANCE = ROOT / "docs" / "PERFORMANCE.md"
+BEGIN, END = "<!-- bench-table:begin -->", "<!-- bench-table:end -->"
+
+
+@dataclass(frozen=True)
+class Row:
+    section: str
+    measure: str
+    target: str
+    measured: str
+    verdict: str
 
 
 def _ms(s):
     return f"{1e3 * s:.2f} ms"
 
 
-def markdown(result: dict) -> str:
-    lines = ["| measure | target | measured | verdict |", "|---|---|---|---|"]
+def _verdict(ok: bool) -> str:
+    return "met" if ok else "missed"
+
+
+def rows(result: dict) -> list[Row]:
+    """Every row of the performance table, in a reader's order: one decision, many decisions
+    together, the sweep, its replications, the deep planners."""
+    out = []
     lat = {(r["l"], r["m"]): r for r in result.get("lsla_latency", [])}
     if (4, 7) in lat:
         r = lat[(4, 7)]
-        lines.append(f"| LSLA l=4, m=7 decision, one vehicle (median, p25-p75) | <= 3 ms | "
-                     f"{_ms(r['median_s'])} ({_ms(r['p25_s'])}-{_ms(r['p75_s'])}) | "
-                     f"{'met' if r['median_s'] <= 3e-3 else 'missed'} |")
+        out.append(Row("lsla_latency", "LSLA l=4, m=7 decision, one vehicle (median, p25-p75)",
+                       "<= 3 ms", f"{_ms(r['median_s'])} ({_ms(r['p25_s'])}-{_ms(r['p75_s'])})",
+                       _verdict(r["median_s"] <= 3e-3)))
     for r in result.get("filterpy_comparison", []):
         target = ">= 300x" if (r["l"], r["m"]) == (4, 7) else "-"
-        verdict = ("met" if r["speedup_vs_filterpy"] >= 300 else "missed") if target != "-" else "-"
-        lines.append(f"| speed-up vs node-by-node filterpy, l={r['l']}, m={r['m']} "
-                     f"(filterpy {_ms(r['filterpy_median_s'])}, ours {_ms(r['ours_median_s'])}, "
-                     f"numpy backend {_ms(r['numpy_backend_median_s'])}; same turn rate: {r['same_turn_rate']}) | "
-                     f"{target} | {r['speedup_vs_filterpy']:.0f}x | {verdict} |")
+        out.append(Row("filterpy_comparison",
+                       f"speed-up vs node-by-node filterpy, l={r['l']}, m={r['m']} (filterpy "
+                       f"{_ms(r['filterpy_median_s'])}, ours {_ms(r['ours_median_s'])}, numpy "
+                       f"backend {_ms(r['numpy_backend_median_s'])}; same turn rate: "
+                       f"{r['same_turn_rate']})", target, f"{r['speedup_vs_filterpy']:.0f}x",
+                       _verdict(r["speedup_vs_filterpy"] >= 300) if target != "-" else "-"))
+    for r in result.get("rig", []):
+        if r["n_samples"] == 81:
+            out.append(Row("rig", f"RIG replan, r_near={r['r_near']:g} km, {r['n_samples']} "
+                           "samples, one vehicle (median)", "-", _ms(r["median_s"]), "-"))
+    for r in (result.get("deep") or {}).get("rows", []):
+        if r["planner"] == "lsla":
+            out.append(Row("deep", "LSLA l=3, m=3 decision, one vehicle (median, p95; "
+                           f"{r['nodes_per_decision']:.0f} node evaluations)", "-",
+                           f"{_ms(r['median_s'])}, {_ms(r['p95_s'])}", "-"))
+        else:
+            out.append(Row("deep", f"{r['planner']} decision at its defaults, one vehicle "
+                           f"(median, p95; {r['nodes_per_decision']:.0f} node evaluations)",
+                           "<= 20 ms", f"{_ms(r['median_s'])}, {_ms(r['p95_s'])}",
+                           _verdict(r["p95_s"] <= 20e-3)))
     for r in result.get("batched", []):
-        lines.append(f"| batched throughput, l={r['l']}, m={r['m']}, {r['runs']} runs | - | "
-                     f"{r['node_evaluations_per_s']:.3g} node evaluations/s | - |")
+        out.append(Row("batched", f"batched look-ahead, l={r['l']}, m={r['m']}, {r['runs']} runs "
+                       "deciding together", "-",
+                       f"{r['node_evaluations_per_s']:.3g} node evaluations/s", "-"))
     sw = result.get("sweep")
     if sw:
         total = sw["wall_total_s"]
-        lines.append(f"| full Tables 2-3 sweep ({sw['runs']} runs x 20 cells) + analysis, wall | <= 300 s | "
-                     f"{total:.0f} s (run {sw['wall_run_s']:.0f} s, analysis {sw['wall_analysis_s']:.0f} s) | "
-                     f"{'met' if total <= 300 else 'missed'} |")
+        out.append(Row("sweep", f"`make sweep`: Tables 2-3 ({sw['runs']} runs x {sw['cells']} "
+                       "cells) and their analysis, wall", "<= 300 s",
+                       f"{total:.0f} s (runs {sw['wall_run_s']:.0f} s, analysis "
+                       f"{sw['wall_analysis_s']:.0f} s)", _verdict(total <= 300)))
         if sw.get("writing_fraction_of_total") is not None:
             f = sw["writing_fraction_of_total"]
-            lines.append(f"| MCAP writing share of the sweep | <= 15 % | {100 * f:.1f} % | "
-                         f"{'met' if f <= 0.15 else 'missed'} |")
+            out.append(Row("sweep", "MCAP writing, share of the sweep's wall time", "<= 15 %",
+                           f"{100 * f:.1f} %", _verdict(f <= 0.15)))
         peak = max(sw["peak_rss_run_bytes"], sw["peak_rss_analysis_bytes"]) / 2**30
-        lines.append(f"| peak memory (RSS of all processes) | <= 2 GiB | {peak:.2f} GiB | "
-                     f"{'met' if peak <= 2 else 'missed'} |")
+        out.append(Row("sweep", "peak memory of the sweep (RSS of all processes)", "<= 2 GiB",
+                       f"{peak:.2f} GiB", _verdict(peak <= 2)))
     sp = result.get("sweep_speed")
     if sp and sp.get("cpu_s_per_run", {}).get("new"):
         c, x = sp["cpu_s_per_run"], sp["speedup_cpu"]
         fraction = f"runs 0-{sp['runs_per_cell'] - 1} of each cell" + (
             f", {' '.join(sp['overrides'])}" if sp.get("overrides") else "")
-        lines.append(f"| sweep CPU per run, old ({sp['baseline_commit']}, batches of "
-                     f"{sp['batch_size']['old']}) vs new (batches of {sp['batch_size']['new']}); "
-                     f"{fraction} | >= 2x | {1e3 * c['old']['median']:.1f} ms -> "
-                     f"{1e3 * c['new']['median']:.1f} ms: {x['median']:.2f}x (cells "
-                     f"{sp['speedup_cpu_per_cell']['p25']:.2f}x-{sp['speedup_cpu_per_cell']['p75']:.2f}x) | "
-                     f"{'met' if x['median'] >= 2 else 'missed'} |")
-        proj = sp.get("projected_reps10_simulation_s_on_2_cores")
-        if isinstance(proj, dict):
-            lines.append(f"| `make sweep REPS=10` simulation + writing on 2 cores, projected from "
-                         f"the new CPU per run (this load) | <= 15 min | {proj['new'] / 60:.1f} min "
-                         f"(old {proj['old'] / 60:.1f} min), analysis not included | "
-                         f"{'met' if proj['new'] <= 900 else 'missed'} |")
+        out.append(Row("sweep_speed", f"sweep CPU per run, code of {sp['baseline_commit']} "
+                       f"(batches of {sp['batch_size']['old']}) against {sp['new_commit']} "
+                       f"(batches of {sp['batch_size']['new']}); {fraction}", ">= 2x",
+                       f"{1e3 * c['old']['median']:.1f} ms -> {1e3 * c['new']['median']:.1f} ms: "
+                       f"{x['median']:.2f}x (cells {sp['speedup_cpu_per_cell']['p25']:.2f}x-"
+                       f"{sp['speedup_cpu_per_cell']['p75']:.2f}x)", _verdict(x["median"] >= 2)))
     rp = result.get("replications")
     if rp:
-        how = ("measured (`python bench/bench.py --only replications --reps "
-               f"{rp['reps']}`, runs and analysis)" if rp.get("measured_reps") == rp["reps"]
+        how = ("measured: the real console scripts, runs and analysis"
+               if rp.get("measured_reps") == rp["reps"]
                else f"projected: {rp['reps']} x the sweep above" if rp.get("measured_reps", 1) == 1
                else f"projected from a measured sweep of {rp['measured_reps']} replications")
-        lines.append(f"| `make sweep REPS={rp['reps']}` on {rp['cores']} cores, {how} | "
-                     f"<= {rp['target_s'] / 60:.0f} min | {rp['projected_s'] / 60:.1f} min | "
-                     f"{'met' if rp['projected_s'] <= rp['target_s'] else 'missed'} |")
-        lines.append(f"| the same, its LSLA look-ahead alone: {rp['node_evaluations']:.3g} node evaluations at "
-                     f"{rp['node_evaluations_per_s']:.3g}/s over {rp['cores']} cores (l=4, m=7 batched, the fastest per node: a lower bound) | "
-                     f"<= {rp['target_s'] / 60:.0f} min | {rp['kernel_bound_s'] / 60:.1f} min | "
-                     f"{'met' if rp['kernel_bound_s'] <= rp['target_s'] else 'missed'} |")
-    for r in (result.get("deep") or {}).get("rows", []):
-        if r["planner"] == "lsla":
-            continue
-        lines.append(f"| {r['planner']} decision at its defaults, one vehicle (median, p95; "
-                     f"{r['nodes_per_decision']:.0f} node evaluations) | <= 20 ms | "
-                     f"{_ms(r['median_s'])}, {_ms(r['p95_s'])} | "
-                     f"{'met' if r['p95_s'] <= 20e-3 else 'missed'} |")
+        out.append(Row("replications", f"`make sweep REPLICATIONS={rp['reps']}` on "
+                       f"{rp['cores']} cores, {how}", f"<= {rp['target_s'] / 60:.0f} min",
+                       f"{rp['projected_s'] / 60:.1f} min",
+                       _verdict(rp["projected_s"] <= rp["target_s"])))
+        out.append(Row("replications", "the same, its LSLA look-ahead alone: "
+                       f"{rp['node_evaluations']:.3g} node evaluations at "
+                       f"{rp['node_evaluations_per_s']:.3g}/s over {rp['cores']} cores (a lower "
+                       "bound)", f"<= {rp['target_s'] / 60:.0f} min",
+                       f"{rp['kernel_bound_s'] / 60:.1f} min",
+                       _verdict(rp["kernel_bound_s"] <= rp["target_s"])))
+    return out
+
+
+def when(result: dict, section: str) -> tuple[str, str]:
+    """(date as YYYY-MM-DD HH:MM UTC, load average as text) of a section of bench.json."""
+    own = result.get(section)
+    stamp = own if isinstance(own, dict) and "measured" in own else \
+        (result.get("dates") or {}).get(section) or {"measured": result.get("started")}
+    measured = stamp.get("measured") or ""
+    date = f"{measured[:10]} {measured[11:16]} UTC" if len(measured) >= 16 else "unknown"
+    load = stamp.get("load_average")
+    return date, (f"{load[0]:.1f}" if load else "not recorded")
+
+
+def _day(result: dict, section: str) -> str:
+    return when(result, section)[0][:10]
+
+
+#: sections README leaves to docs/PERFORMANCE.md: a comparison of two versions of the code
+NOT_IN_README = {"sweep_speed"}
+
+
+def readme_table(result: dict) -> str:
+    """The rows of the most recent day in bench.json, with that one date."""
+    all_rows = [r for r in rows(result) if r.section not in NOT_IN_README]
+    day = max(_day(result, r.section) for r in all_rows)
+    lines = ["| measure | target | measured | verdict | load |", "|---|---|---|---|---|"]
+    lines += [f"| {r.measure} | {r.target} | {r.measured} | {r.verdict} | "
+              f"{when(result, r.section)[1]} |" for r in all_rows if _day(result, r.section) == day]
+    cpus = (result.get("machine") or {}).get("cpus")
+    return "\n".join([f"Measured on {day} on {cpus} cores (`bench/results/bench.json`; load: the "
+                      "1-minute load average when the measurement ended, which includes the "
+                      "measurement itself). Every row and its date: "
+                      "[docs/PERFORMANCE.md](docs/PERFORMANCE.md).", "", *lines])
+
+
+def full_table(result: dict) -> str:
+    """Every row with its date and load."""
+    lines = ["| measure | target | measured | verdict | measured on | load |",
+             "|---|---|---|---|---|---|"]
+    for r in rows(result):
+        date, load = when(result, r.section)
+        lines.append(f"| {r.measure} | {r.target} | {r.measured} | {r.verdict} | {date} | {load} |")
     rig = result.get("rig", [])
     if rig:
-        lines.append("")
-        lines.append("RIG replan time per vehicle (median): " + ", ".join(
-            f"r_near={r['r_near']:g} n={r['n_samples']}: {_ms(r['median_s'])}" for r in rig))
+        lines += ["", f"RIG replan time per vehicle (median, {when(result, 'rig')[0]}): " + ", ".join(
+            f"r_near={r['r_near']:g} n={r['n_samples']}: {_ms(r['median_s'])}" for r in rig) + "."]
     return "\n".join(lines)
 
 
+def markdown(result: dict) -> str:
+    """Every row (what ``make bench`` prints when it ends)."""
+    return full_table(result)
+
+
+def splice(text: str, table: str, name: str = "document") -> str:
+    """``text`` with the part between the markers replaced by ``table``."""
+    if text.count(BEGIN) != 1 or text.count(END) != 1 or text.index(BEGIN) > text.index(END):
+        raise ValueError(f"{name}: needs one {BEGIN} ... {END} pair")
+    head, rest = text.split(BEGIN)
+    _, tail = rest.split(END)
+    return f"{head}{BEGIN}\n{table}\n{END}{tail}"
+
+
+def targets(result: dict) -> dict[Path, str]:
+    """What each document's table must be."""
+    return {README: readme_table(result), PERFORMANCE: full_table(result)}
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("bench_json", nargs="?", type=Path, default=BENCH_JSON)
+    mode = ap.add_mutually_exclusive_group()
+    mode.add_argument("--update", action="store_true", help="rewrite the documents' tables")
+    mode.add_argument("--check", action="store_true", help="exit 1 when a table is stale")
+    args = ap.parse_args(argv)
+    result = json.loads(args.bench_json.read_text())
+    if not (args.update or args.check):
+        print(markdown(result))
+        return 0
+    stale = []
+    for path, table in targets(result).items():
+        text = path.read_text(encoding="utf-8")
+        new = splice(text, table, path.name)
+        if new != text:
+            stale.append(path)
+            if args.update:
+                path.write_text(new, encoding="utf-8")
+    for path in stale:
+        print(f"{'rewrote' if args.update else 'stale'}: {path.relative_to(ROOT)}",
+              file=sys.stdout if args.update else sys.stderr)
+    return 1 if stale and args.check else 0
+
+
 if __name__ == "__main__":
-    path = Path(sys.argv[1]) if len(sys.argv) > 1 else Path(__file__).resolve().parent / "results" / "bench.json"
-    print(markdown(json.loads(path.read_text())))
+    sys.exit(main())

@@ -1,0 +1,65 @@
+"""The performance tables of README.md and docs/PERFORMANCE.md are what ``bench/report.py``
+makes of ``bench/results/bench.json``: a number edited by hand, or a bench.json re-measured
+without ``python bench/report.py --update``, fails here."""
+from __future__ import annotations
+
+import copy
+import importlib.util
+import json
+import re
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+spec = importlib.util.spec_from_file_location("bench_report", ROOT / "bench" / "report.py")
+report = importlib.util.module_from_spec(spec)
+spec.loader.exec_module(report)
+RESULT = json.loads((ROOT / "bench" / "results" / "bench.json").read_text())
+
+
+def between_markers(text: str) -> str:
+    return text.split(report.BEGIN)[1].split(report.END)[0].strip("\n")
+
+
+@pytest.mark.parametrize("path", [report.README, report.PERFORMANCE], ids=lambda p: p.name)
+def test_document_table_is_generated_from_bench_json(path):
+    want = report.targets(RESULT)[path]
+    have = between_markers(path.read_text(encoding="utf-8"))
+    assert have == want, f"{path.name} is stale: run `python bench/report.py --update`"
+    assert report.main(["--check"]) == 0
+
+
+def test_readme_table_has_one_date_and_the_numbers_of_bench_json():
+    table = report.readme_table(RESULT)
+    dates = set(re.findall(r"\b20\d\d-\d\d-\d\d\b", table))
+    assert len(dates) == 1, dates
+    # the sweep row carries bench.json's own number, rounded as printed
+    assert f"{RESULT['sweep']['wall_total_s']:.0f} s" in table
+    # a row of another day is not in README's table but is in the full one
+    assert "LSLA l=4, m=7 decision" not in table
+    assert "LSLA l=4, m=7 decision" in report.full_table(RESULT)
+
+
+def test_a_changed_measurement_makes_the_table_stale():
+    changed = copy.deepcopy(RESULT)
+    changed["sweep"]["wall_total_s"] += 100.0
+    readme = report.README.read_text(encoding="utf-8")
+    assert report.splice(readme, report.readme_table(changed)) != readme
+    assert report.splice(readme, report.readme_table(RESULT)) == readme
+
+
+def test_dates_come_from_the_section_then_dates_then_started():
+    assert report.when(RESULT, "deep")[0] == RESULT["deep"]["measured"][:10] + " " + \
+        RESULT["deep"]["measured"][11:16] + " UTC"
+    r = {"started": "2030-01-02T03:04:05+0000", "dates": {"sweep": {
+        "measured": "2031-05-06T07:08:09+0000", "load_average": [1.25, 1, 1]}}}
+    assert report.when(r, "sweep") == ("2031-05-06 07:08 UTC", "1.2")
+    assert report.when(r, "rig") == ("2030-01-02 03:04 UTC", "not recorded")
+
+
+def test_splice_needs_one_pair_of_markers():
+    with pytest.raises(ValueError):
+        report.splice("no markers here", "x")
+    assert report.splice(f"a\n{report.BEGIN}\nold\n{report.END}\nb", "new") == \
+        f"a\n{report.BEGIN}\nnew\n{report.END}\nb"
