@@ -550,7 +550,7 @@ def test_regularisation_bandwidth_decides_whether_the_cloud_survives_the_far_app
     steps of the long approach leave a cloud far narrower than the posterior, and at the pass
     its NEES exceeds the divergence threshold 100 by orders of magnitude (measured: 7.7e5 at
     step 930); with h = 0.5 every step's NEES stays below 100 (measured: at most 22).
-    README §Results: estimators that stay consistent (the particle filter's shortfall)."""
+    docs/RESULTS.md, "Beyond the paper: estimators that stay consistent" (the particle filter's shortfall)."""
     from analysis.metrics import DIVERGENCE_NEES, errors, nees
     from pipeline.build import build_estimator, build_planner, build_scenario
     from pipeline.precheck import precheck

@@ -1,7 +1,7 @@
 """``aoa-analyze PATH --export parquet`` (analysis/export.py) on run files written by the
 real log writer: every value of steps.parquet is compared with the arrays that were
 written, a damaged file's recovered steps are there and named, cells.parquet holds the
-metrics.json keys, and the README's pandas lines reproduce a cell's avg_objective."""
+metrics.json keys, and the pandas lines of docs/RESULTS.md reproduce a cell's avg_objective."""
 from __future__ import annotations
 
 import json
@@ -90,15 +90,15 @@ def test_cells_parquet_has_the_metrics(exported):
     assert c.loc["l1_m3", "config.runs"] == 8 and c.loc["l2_m3", "planner.l"] == 2
 
 
-def test_readme_pandas_example_reproduces_avg_objective(exported, capsys):
+def test_results_pandas_example_reproduces_avg_objective(exported, capsys):
     root, written, recovered, res = exported
-    readme = (ROOT / "README.md").read_text()
-    block = re.search(r"<!-- steps-parquet-example.*?```python\n(.*?)```", readme, re.S).group(1)
+    doc = (ROOT / "docs" / "RESULTS.md").read_text(encoding="utf-8")
+    block = re.search(r"<!-- steps-parquet-example.*?```python\n(.*?)```", doc, re.S).group(1)
     lines = [line.strip() for line in block.splitlines() if line.strip()]
     assert len(lines) == 4  # the import and three lines
     # the same lines on this sweep: its path, and its final window of 100 s (t > 200)
     code = "\n".join(lines).replace("results/table2_3", str(root)).replace("t > 300", "t > 200")
-    exec(compile(code, "README example", "exec"), {})
+    exec(compile(code, "docs/RESULTS.md example", "exec"), {})
     value = float(capsys.readouterr().out.strip())
     m = json.loads((root / "l1_m3" / "metrics.json").read_text())
     assert m["window_s"] == 100.0 and m["runs_used"] == 7
