@@ -1,5 +1,7 @@
-"""The documentation is self-contained: no file points outside the repository, and every
-citation of a section of docs/MODEL.md names a heading that exists there.
+"""The documentation is self-contained and speaks of the project alone: no file points outside
+the repository; the user docs (README.md, docs/, conf/, examples/) name no issue of the tracker,
+no path of one machine and no history of how they were written; and every citation of a section
+of docs/MODEL.md names a heading that exists there.
 
 A citation is the section sign followed by a heading of that file: a section (``## X``), a
 subsection by its path (``X / Y``) or a subsection by its name alone (``Y``), as the file's
@@ -33,6 +35,62 @@ OUTSIDE = [re.compile(p) for p in (re.escape(_SPEC + ".md"), re.escape(_DESIGN +
 #: The top-level sections the code and the other documents rely on, in order.
 SECTIONS = ["Units", "Model", "Estimator", "Objective", "Planners", "Scenarios", "Randomness",
             "Metrics", "Choices the paper leaves open"]
+
+
+#: The user docs: what a user reads (and the configs and examples a user copies).
+USER_DOCS = ("README.md", "docs", "conf", "examples")
+#: Mentions of the tracker: "issue 10", "issues 3 and 4", "the issue's goal", "#12".
+ISSUE = re.compile(r"\bissues?\b|\bissue's\b|(?<![\w&#/])#\d+\b", re.IGNORECASE)
+#: Absolute paths, except /tmp and names that only look like paths: MCAP topics (/aoa/...,
+#: /foxglove/...) and Hydra's config groups (/hydra/...).
+ABSOLUTE = re.compile(r"(?<![\w.:/~\]\)>$-])/(?!tmp\b|aoa/|foxglove/|hydra/)[A-Za-z_][\w.-]*/")
+#: How a text was written rather than what the project does.
+HISTORY = re.compile(r"\b(?:previous|earlier|later|last|this|another|first) session\b|"
+                     r"\bsession that\b|\b(?:before|after) this (?:work|change|pass)\b",
+                     re.IGNORECASE)
+
+
+def user_doc_files():
+    files = []
+    for name in USER_DOCS:
+        path = ROOT / name
+        candidates = [path] if path.is_file() else sorted(path.rglob("*"))
+        files += [p for p in candidates if p.is_file() and p.suffix in TEXT_SUFFIXES
+                  and not SKIPPED_PARTS & set(p.relative_to(ROOT).parts)
+                  and ".egg-info" not in str(p)]
+    return files
+
+
+def offending_lines(pattern: re.Pattern, files) -> list[str]:
+    return [f"{path.relative_to(ROOT)}:{i}: {line.strip()[:160]}"
+            for path in files for i, line in enumerate(read(path).splitlines(), 1)
+            if pattern.search(line)]
+
+
+@pytest.mark.parametrize("pattern", [ISSUE, ABSOLUTE, HISTORY], ids=["issue", "path", "history"])
+def test_user_docs_speak_of_the_project_alone(pattern):
+    files = user_doc_files()
+    assert ROOT / "README.md" in files and len(files) > 20
+    found = offending_lines(pattern, files)
+    assert not found, "\n".join(found)
+
+
+@pytest.mark.parametrize("line, pattern", [
+    ("see issue 10, first study", ISSUE), ("the issue's author decides", ISSUE),
+    ("Issues 3 and 4", ISSUE), ("fixed in #12", ISSUE),
+    ("Written from `/work/lb/results`", ABSOLUTE), ("out=/root/x/y", ABSOLUTE),
+    ("cd /home/me/aoa", ABSOLUTE), ("not re-measured in the session that started it", HISTORY),
+    ("the previous session's numbers", HISTORY)])
+def test_the_patterns_catch_what_they_are_for(line, pattern):
+    assert pattern.search(line)
+
+
+@pytest.mark.parametrize("line", [
+    "out=/tmp/aoa-x/y", "`aoa_ipp.Step` on `/aoa/step`", "`override /hydra/sweeper: optuna`",
+    "docs/MODEL.md#rig-tree", "https://example.org/a/b", "results/table2_3/planner.l=1",
+    "a tissue of lies", "a colour #fff, a heading ### Foo"])
+def test_the_patterns_leave_ordinary_text_alone(line):
+    assert not any(p.search(line) for p in (ISSUE, ABSOLUTE, HISTORY)), line
 
 
 def repository_text_files():

@@ -1,5 +1,5 @@
 # @package _global_
-# Leaderboard (issue 10), part 1 of 3: straight, loiter, LSLA l=3 m=3 (its defaults), the deep
+# Leaderboard (docs/LEADERBOARD.md), part 1 of 3: straight, loiter, LSLA l=3 m=3 (its defaults), the deep
 # tree search and the cross-entropy planner (their defaults) on every scenario, 100 runs each
 # (30 cells). With leaderboard_lsla1 and leaderboard_rig into the same root:
 #   make leaderboard            (runs the three, then writes docs/LEADERBOARD.md)

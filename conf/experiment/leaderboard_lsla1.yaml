@@ -1,5 +1,5 @@
 # @package _global_
-# Leaderboard (issue 10), part 2 of 3: LSLA with a one-step look-ahead (l=1, m=3) on every
+# Leaderboard (docs/LEADERBOARD.md), part 2 of 3: LSLA with a one-step look-ahead (l=1, m=3) on every
 # scenario, 100 runs each (6 cells, beside part 1's cells in results/leaderboard).
 #   aoa-run -m experiment=leaderboard_lsla1
 defaults:

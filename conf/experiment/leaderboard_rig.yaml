@@ -1,5 +1,5 @@
 # @package _global_
-# Leaderboard (issue 10), part 3 of 3: RIG-tree with its defaults on every scenario, 100 runs
+# Leaderboard (docs/LEADERBOARD.md), part 3 of 3: RIG-tree with its defaults on every scenario, 100 runs
 # each (6 cells, beside part 1's cells in results/leaderboard). The slowest part: in scenarios
 # 4-5 a RIG run costs ~25x an LSLA run.
 #   aoa-run -m experiment=leaderboard_rig

@@ -1,5 +1,5 @@
 # @package _global_
-# RIG study (issue 11 item 5; docs/REPRODUCTION.md "RIG study"): tune the RIG parameters the
+# RIG study (docs/REPRODUCTION.md "RIG study"): tune the RIG parameters the
 # paper does not give with Hydra's optuna sweeper (the `tune` extra: pip install -e '.[tune]').
 # Scenario 2, 27 samples, r_near = 10 km; each trial is one cell of `runs` runs (seed 0, so
 # every trial sees the same beacons and noises) and its value is log10 of the cell's
