@@ -7,6 +7,7 @@ import copy
 import importlib.util
 import json
 import re
+import sys
 from pathlib import Path
 
 import pytest
@@ -14,6 +15,7 @@ import pytest
 ROOT = Path(__file__).resolve().parents[1]
 spec = importlib.util.spec_from_file_location("bench_report", ROOT / "bench" / "report.py")
 report = importlib.util.module_from_spec(spec)
+sys.modules[spec.name] = report  # dataclasses look their module up while the class is built
 spec.loader.exec_module(report)
 RESULT = json.loads((ROOT / "bench" / "results" / "bench.json").read_text())
 
