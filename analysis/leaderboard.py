@@ -1,4 +1,5 @@
-"""``python -m analysis.leaderboard ROOT``: the leaderboard of issue 10 as a markdown document.
+"""``python -m analysis.leaderboard ROOT``: every planner on every scenario as a markdown
+document.
 
 ROOT holds the cells of the leaderboard experiments (``conf/experiment/leaderboard*.yaml``, one
 root for all three), analysed by ``aoa-analyze ROOT``. The cells the leaderboard should have
@@ -8,8 +9,8 @@ same way). Per scenario the document has one table: each planner's average objec
 the final window with its 95 % interval, mean det P and the PCRLB along the flown path, the
 settling time, mean NEES with its 95 % chi-square band, the decision time per vehicle, and
 the paired comparison against LSLA l=3, m=3 (:func:`analysis.compare.compare_cells`, what
-``aoa-analyze compare --json`` prints for the pair); a sentence answers the issue's goal for
-that scenario, and one figure shows A_k against time with a pointwise 95 % band per planner.
+``aoa-analyze compare --json`` prints for the pair); a sentence answers the project's goal
+for that scenario, and one figure shows A_k against time with a pointwise 95 % band per planner.
 
 Every value is read from the cells' ``metrics.json`` (written by ``aoa-analyze`` from
 :data:`analysis.metrics.METRICS`) or recomputed by the analysis functions; nothing here is a
@@ -40,7 +41,7 @@ PROG = "python -m analysis.leaderboard"
 EXPERIMENTS = ("leaderboard", "leaderboard_lsla1", "leaderboard_rig")
 #: The planner every other one is compared with (a subset of :func:`analysis.load.describe`).
 REFERENCE = {"planner": "lsla", "l": 3, "m": 3}
-#: The planners beyond the paper whose best must beat the reference (issue 10's goal).
+#: The planners beyond the paper whose best must beat the reference (the project's goal).
 NEW_PLANNERS = ("tree", "cem")
 #: The goal: the final-window average objective lowered by this factor, significantly...
 GOAL_FACTOR = 1.5
@@ -367,6 +368,29 @@ def _bound_sentence(rows: list[Entry]) -> str | None:
     return text
 
 
+def doc_root(root: str | Path, cwd: Path | None = None) -> str:
+    """The leaderboard's root as the document names it: the path given when it is relative,
+    an absolute one relative to ``cwd`` when inside it, else the directory's name alone (the
+    document never names a directory of one machine)."""
+    p = Path(root)
+    if not p.is_absolute():
+        return p.as_posix()
+    try:
+        return p.resolve().relative_to((cwd or Path.cwd()).resolve()).as_posix()
+    except ValueError:
+        return p.name
+
+
+DIRTY_NOTE = ("**Not from a clean tree**: {n} of the cells ran in a work tree with uncommitted "
+              "changes (`git_dirty` in their `cell.json`), so the commit named above does not "
+              "by itself reproduce them; regenerate the leaderboard from a clean checkout "
+              "(`make leaderboard`) before quoting its numbers as that commit's.")
+
+
+def _dirty_cells(entries: list[Entry]) -> int:
+    return sum(1 for e in entries if e.meta and (e.meta.get("code") or {}).get("git_dirty"))
+
+
 def _codes(entries: list[Entry]) -> list[str]:
     codes: dict = {}
     for e in entries:
@@ -399,8 +423,9 @@ def render(board: Board, doc: Path, figures: dict, experiments, overrides, machi
     ends = [_time(s["finished"]) for e in entries if e.meta for s in e.meta.get("sessions") or []
             if s.get("finished")]
     on_board = [e for e in entries if e.problem is None]
-    lines = ["# Leaderboard: every planner on every scenario (issue 10)", "",
-             f"Written by `{PROG}` from `{root_text or board.root}`; do not edit by hand.", ""]
+    lines = ["# Leaderboard: every planner on every scenario", "",
+             f"Written by `{PROG}` from `{root_text or doc_root(board.root)}`; "
+             "do not edit by hand.", ""]
     lines.append(f"- **Wall time**: {_duration(sum(done) if done else None)}, the sum over the "
                  f"{len(done)} of {len(entries)} cells that have run of their sessions' wall "
                  "times (cell.json; analysis not included; cells that ran side by side count "
@@ -412,6 +437,8 @@ def render(board: Board, doc: Path, figures: dict, experiments, overrides, machi
                  + f". Machine: {machine}.")
     for c in _codes(entries) or ["no cell has run yet"]:
         lines.append(f"- **Code**: {c}.")
+    if _dirty_cells(entries):
+        lines.append("- " + DIRTY_NOTE.format(n=_dirty_cells(entries)))
     lines.append("- **Command**: `make leaderboard`, i.e.")
     lines.append("")
     lines.append("  ```sh")
@@ -420,8 +447,9 @@ def render(board: Board, doc: Path, figures: dict, experiments, overrides, machi
     lines.append("  aoa-analyze ROOT")
     chosen = [] if experiments == [(e, []) for e in EXPERIMENTS] else \
         [" ".join(["--experiment", n, *own]) for n, own in experiments]
-    lines.append(" ".join(filter(None, [f"  {PROG} ROOT", *overrides, *chosen, f"--doc {doc}",
-                                        f"--figures {figures_dir or '<dir>'}"])))
+    figures_text = doc_root(figures_dir) if figures_dir is not None else "<dir>"
+    lines.append(" ".join(filter(None, [f"  {PROG} ROOT", *overrides, *chosen,
+                                        f"--doc {doc_root(doc)}", f"--figures {figures_text}"])))
     lines.append("  ```")
     lines.append("")
     lines.append(f"- **Cells**: {len(on_board)} of {len(entries)} on the board"
@@ -554,7 +582,7 @@ def main(argv=None) -> int:
     doc = Path(args.doc)
     doc.parent.mkdir(parents=True, exist_ok=True)
     doc.write_text(render(board, doc, figures, experiments, args.overrides, args.machine,
-                          args.root, figdir))
+                          doc_root(args.root), figdir))
     (root / "leaderboard.json").write_text(
         json.dumps(to_json(board, figures), indent=2, allow_nan=False) + "\n")
     missing = [e for e in board.entries if e.problem is not None]

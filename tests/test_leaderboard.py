@@ -177,3 +177,20 @@ def test_missing_cell_is_reported_and_fails_only_on_request(tiny):
     assert "1 of 2 on the board" in text and "**s1: undecided**" in text
     assert leaderboard.main(args + ["--doc", str(base / "partial2.md"), "--require-complete"]) == 1
     assert (base / "partial2.md").read_text().replace("partial2.md", "partial.md") == text
+
+
+def test_header_names_no_directory_of_the_machine_and_says_when_a_tree_was_dirty(tiny):
+    head = tiny["text"].split("## Scenario", 1)[0]
+    absolute = [line for line in tiny["text"].splitlines() if str(tiny["base"]) in line]
+    assert not absolute, absolute
+    assert "from `lb`;" in head.splitlines()[2]
+    dirty = [json.loads(p.read_text())["code"]["git_dirty"]
+             for p in tiny["root"].glob("*/cell.json")]
+    note = leaderboard.DIRTY_NOTE.format(n=sum(bool(d) for d in dirty))
+    assert (note in head) == any(dirty)
+
+
+def test_doc_root_is_relative_or_a_name(tmp_path):
+    assert leaderboard.doc_root("results/leaderboard") == "results/leaderboard"
+    assert leaderboard.doc_root(tmp_path / "a" / "lb", cwd=tmp_path) == "a/lb"
+    assert leaderboard.doc_root(tmp_path / "lb", cwd=tmp_path / "elsewhere") == "lb"
