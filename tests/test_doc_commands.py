@@ -14,8 +14,10 @@ cheapest way that still runs the real entry point on the command's own arguments
 - any other ``python -m MODULE`` / ``python SCRIPT``: the module or script exists and its
   ``--help`` exits 0;
 - README.md's own sequence (a first result, then "Using it") runs for real at a small size
-  (10 runs of 30 s added to each ``aoa-run``), so that every ``aoa-analyze``, ``aoa-view`` and
-  ``compare`` there finds the directories the commands before it wrote.
+  (10 runs of 30 s added to each ``aoa-run``; a sweep's cell directories, which Hydra names
+  by their overrides, are renamed to the names the full-size command gives), so that every
+  ``aoa-analyze``, ``aoa-view`` and ``compare`` there finds the directories the commands
+  before it wrote.
 
 Commands that need what a test cannot have (a Dask scheduler, Slurm, ``pip install``, a
 plugin that is not installed, a background ``&`` job) are checked by their dry run only,
@@ -155,6 +157,16 @@ def test_command_runs_as_shown(path, line, command, tmp_path, monkeypatch):
         pytest.skip(reason)
 
 
+def drop_small_from_cell_names(root: Path) -> None:
+    """A sweep names its cells by their overrides, the test's small size included; rename
+    them to the names the full-size command gives, which the README's next commands use."""
+    small = {a for a in SMALL if not a.startswith(("runs=", "runner."))}
+    for d in sorted(root.rglob("*"), key=lambda p: -len(p.parts)):
+        parts = d.name.split(",")
+        if d.is_dir() and small & set(parts) and not small >= set(parts):
+            d.rename(d.with_name(",".join(p for p in parts if p not in small)))
+
+
 def test_readme_sequence_runs_at_a_small_size(tmp_path):
     """README.md's first result and "Using it", in order, for real: 10 runs of 30 s."""
     run_env = dict(os.environ, PATH=f"{BIN}{os.pathsep}{os.environ['PATH']}", RERUN_ANALYTICS="0")
@@ -171,6 +183,8 @@ def test_readme_sequence_runs_at_a_small_size(tmp_path):
                            capture_output=True, text=True)
         assert p.returncode == 0, f"README.md:{line}: {command}\n{p.stdout[-2000:]}\n{p.stderr[-2000:]}"
         done += 1
+        if argv[0] == "aoa-run":
+            drop_small_from_cell_names(tmp_path)
     assert done >= 7
     assert (tmp_path / "fig6.rrd").stat().st_size > 0
     assert (tmp_path / "results" / "first" / "metrics.json").is_file()

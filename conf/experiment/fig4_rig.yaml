@@ -9,7 +9,7 @@ defaults:
 experiment: fig4_rig
 out: results/${experiment}
 # Longer edges than the planner's defaults (1 km / 3 km): with them the tree spans at most
-# 4 km and r_near = 4 and 10 would build nearly the same trees (README, "RIG-tree defaults").
+# 4 km and r_near = 4 and 10 would build nearly the same trees (docs/RESULTS.md, "RIG-tree defaults").
 planner:
   step: 2.0
   budget: 4.0
