@@ -14,8 +14,8 @@ reported with each median.
     python bench/bench.py --only deep     # only the deep planners (tree, cem), merged into
                                           # the existing bench.json
     python bench/bench.py --only replications  # batched throughput, the sweep, and what they
-                                          # imply for `make sweep REPS=10` (issue 11), merged
-    python bench/bench.py --only replications --reps 10  # the same, measuring REPS=10 itself
+                                          # imply for `make sweep REPLICATIONS=10`, merged
+    python bench/bench.py --only replications --reps 10  # the same, measuring REPLICATIONS=10 itself
 """
 from __future__ import annotations
 
@@ -151,7 +151,7 @@ def sweep_grid() -> tuple[list[tuple[int, int]], int]:
 def replications_projection(batched: list[dict], sweep: dict, reps: int = 10,
                             target_s: float = 900.0) -> dict:
     """What the measured sweep (``sweep["reps"]`` replications) implies for ``make sweep
-    REPS=reps`` on this machine.
+    REPLICATIONS=reps`` on this machine.
 
     ``projected_s``: the measured sweep (runs + analysis, wall) scaled to ``reps``
     replications (``measured_reps == reps``: it was that sweep itself). ``kernel_bound_s``:
@@ -306,7 +306,7 @@ def run_measured(cmd, env=None):
 
 def bench_sweep(runs: int, workdir: Path, reps: int = 1):
     """The Tables 2-3 sweep through the real console scripts, then its analysis — what
-    ``make sweep RUNS=runs REPS=reps`` runs (``reps`` > 1: a sweep over seed=0..reps-1 too)."""
+    ``make sweep RUNS=runs REPLICATIONS=reps`` runs (``reps`` > 1: a sweep over seed=0..reps-1 too)."""
     bin_dir = Path(sys.executable).parent
     out = workdir / ("table2_3" if reps == 1 else f"table2_3_x{reps}")
     env = dict(os.environ, RERUN_ANALYTICS="0")
@@ -352,6 +352,15 @@ def sweep_and_projection(result: dict, runs: int, workdir: Path | None, reps: in
     result["replications"] = replications_projection(result["batched"], result[key])
 
 
+def stamp(result: dict, *sections: str) -> None:
+    """Record when (and at what load) ``sections`` of ``result`` were measured, in
+    ``result["dates"]``: a merged section keeps its own date (``bench/report.py`` prints it)."""
+    dates = result.setdefault("dates", {})
+    for s in sections:
+        dates[s] = {"measured": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
+                    "load_average": list(os.getloadavg())}
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--out", type=Path, default=ROOT / "bench" / "results")
@@ -362,7 +371,7 @@ def main(argv=None):
     ap.add_argument("--workdir", type=Path, default=None, help="where the sweep is written (default: a temp dir)")
     ap.add_argument("--reps", type=int, default=1,
                     help="with --only replications: measure the sweep with this many replications "
-                         "(10: `make sweep REPS=10` itself, ~50 min on 2 cores) instead of projecting from one")
+                         "(10: `make sweep REPLICATIONS=10` itself) instead of projecting from one")
     ap.add_argument("--only", choices=("deep", "replications"), default=None,
                     help="run only this section and merge it into the existing bench.json")
     args = ap.parse_args(argv)
@@ -389,7 +398,9 @@ def main(argv=None):
         result = json.loads(path.read_text()) if path.is_file() else result
         print("bench: batched throughput (100 runs deciding together)", flush=True)
         result["batched"] = bench_batched(beliefs)
+        stamp(result, "batched")
         sweep_and_projection(result, args.sweep_runs, args.workdir, args.reps)
+        stamp(result, "sweep" if args.reps == 1 else "sweep_replications")
         path.write_text(json.dumps(result, indent=2))
         print(f"bench: wrote {path} (sections batched, sweep, replications)")
         return
@@ -401,9 +412,11 @@ def main(argv=None):
     result["batched"] = bench_batched(beliefs)
     print("bench: RIG replan time vs samples", flush=True)
     result["rig"] = bench_rig(beliefs)
+    stamp(result, "lsla_latency", "filterpy_comparison", "batched", "rig")
     decision_time_figure(result["lsla_latency"], result["rig"], args.out / "decision_time.png")
     if not args.skip_sweep:
         sweep_and_projection(result, args.sweep_runs, args.workdir)
+        stamp(result, "sweep")
     if args.speed_runs:
         import sweep_speed
 
