@@ -14,6 +14,11 @@ file is written: one line ``aoa-run: error: <key>: <rule>`` on stderr, exit stat
 (:func:`pipeline.cell.check_cell`): one that holds another config's runs, or runs of other
 code (:mod:`pipeline.provenance`), is refused, exit 2, nothing written or removed.
 
+``aoa-run [ARGS] --help`` (or ``-h``) prints aoa-run's flags, the config groups and every
+key of the options ARGS chooses, with its value, type, unit, rule and meaning
+(:func:`pipeline.reference.help_text`; docs/CONFIG.md has every option's). Without ``-m``,
+an experiment that declares a sweep is refused (exit 2) rather than run as one cell.
+
 aoa-run's own flags (anywhere on the command line, never passed to Hydra):
 ``--dry-run`` prints one line per cell (directory, config hash, runs kept / to compute)
 and a total, writes nothing and exits 0; ``--recompute`` lets a cell whose runs come from
@@ -47,6 +52,30 @@ _INFO_FLAGS = {"--help", "-h", "--hydra-help", "--info", "-i", "--cfg", "-c", "-
 
 #: aoa-run's own flags, taken off the command line before Hydra sees it.
 DRY_RUN_FLAG, RECOMPUTE_FLAG = "--dry-run", "--recompute"
+#: ``aoa-run --help`` (pipeline/reference.py) instead of Hydra's.
+HELP_FLAGS = ("-h", "--help")
+
+#: The flags ``aoa-run --help`` lists: aoa-run's own, then the Hydra flags it relies on.
+OWN_FLAGS = (
+    ("-m, --multirun", "run every cell of a sweep: KEY=a,b,... or an experiment that declares "
+                       "one (without -m such a command is refused)"),
+    (DRY_RUN_FLAG, "print each cell's directory, config hash and runs kept / to compute, "
+                   "and a total; write nothing"),
+    (RECOMPUTE_FLAG, "compute a cell whose runs come from other code again from scratch "
+                     "(its files are deleted first); other cells resume"),
+    ("-h, --help", "this text, for the options the command line chooses"),
+    ("--cfg job", "print the composed config and exit (Hydra)"),
+    ("--hydra-help", "Hydra's own flags (-cd/--config-dir, launchers, sweepers, ...)"),
+)
+#: ``aoa-run``'s exit status (``--help`` lists them).
+EXIT_STATUS = {
+    EXIT_OK: "all runs ok",
+    EXIT_ERROR: "anything else (Hydra's own errors, no Dask scheduler)",
+    EXIT_USAGE: "invalid config or command line, or an output directory that holds another "
+                "config's runs; nothing written",
+    EXIT_FAILED_RUNS: "some runs failed (listed in each cell's cell.json)",
+    EXIT_INTERRUPTED: "interrupted (Ctrl-C); the same command resumes",
+}
 
 #: The session of the current ``aoa-run`` process; None when the task runs elsewhere
 #: (e.g. a Slurm job started by the submitit launcher).
@@ -109,10 +138,12 @@ def main(argv: list[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     dry_run, recompute = DRY_RUN_FLAG in argv, RECOMPUTE_FLAG in argv
     argv = [a for a in argv if a not in (DRY_RUN_FLAG, RECOMPUTE_FLAG)]
+    if any(a in HELP_FLAGS for a in argv):
+        return _help([a for a in argv if a not in HELP_FLAGS])
     cells = None
     if not any(a.split("=", 1)[0] in _INFO_FLAGS for a in argv):
         try:
-            checked = precheck_cells(argv)
+            checked = precheck_cells(argv, whole_sweeps=True)
             cells = [c.config for c in checked]
             for cell in cells:
                 check_runner(cell["runner"])
@@ -174,6 +205,23 @@ def main(argv: list[str] | None = None) -> int:
         _error("interrupted; run the same command again to resume")
         return EXIT_INTERRUPTED
     return EXIT_FAILED_RUNS if session.failed else EXIT_OK
+
+
+def _help(argv: list[str]) -> int:
+    """``aoa-run [ARGS] --help``: :func:`pipeline.reference.help_text` on stdout."""
+    from pipeline.reference import help_text
+    from pipeline.schema import ConfigError
+
+    try:
+        text = help_text(argv)
+    except (ConfigError, ValueError) as exc:
+        if os.environ.get("HYDRA_FULL_ERROR") == "1":
+            raise
+        _error(str(exc))
+        return EXIT_USAGE
+    sys.stdout.write(text)
+    sys.stdout.flush()
+    return EXIT_OK
 
 
 def _resume_study(argv: list[str], study) -> list[str]:

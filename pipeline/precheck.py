@@ -17,7 +17,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Mapping, Optional
 
-from omegaconf import DictConfig, ListConfig
+from omegaconf import DictConfig, ListConfig, OmegaConf
 from omegaconf import errors as oc_errors
 
 from pipeline.schema import (CHOSEN_BY_NAME, ConfigError, conf_dir, from_omegaconf,
@@ -225,7 +225,34 @@ def _cell_directory(cfg: DictConfig, multirun: bool) -> Optional[str]:
         return None
 
 
-def precheck_cells(argv: list[str]) -> list[CheckedCell]:
+def _suggesting(err: ConfigError, cfg: Optional[DictConfig]) -> ConfigError:
+    """``err`` with the keys nearest to an unknown key among those of ``cfg``'s options
+    (every option's when the config did not compose)."""
+    if err.rule != "unknown key":
+        return err
+    chosen = {}
+    if cfg is not None:
+        for name, path in (("planner", "planner.name"), ("estimator", "estimator.name"),
+                           ("beacons", "scenario.beacons.kind")):
+            try:
+                value = OmegaConf.select(cfg, path)
+            except oc_errors.OmegaConfBaseException:
+                value = None
+            chosen[name] = value if isinstance(value, str) else None
+    return err.with_suggestions(**chosen)
+
+
+def _declared_sweep(base: Optional[DictConfig], parsed: list) -> dict:
+    """The sweep the composed config declares (``hydra.sweeper.params``) over keys the
+    command line does not set."""
+    if base is None:
+        return {}
+    params = OmegaConf.select(base, "hydra.sweeper.params") or {}
+    given = {o.key_or_group for o in parsed}
+    return {str(k): v for k, v in params.items() if str(k) not in given}
+
+
+def precheck_cells(argv: list[str], *, whole_sweeps: bool = False) -> list[CheckedCell]:
     """Validate an ``aoa-run`` command line before anything runs or is written.
 
     ``argv`` is what follows the program name: Hydra flags (``-m/--multirun``,
@@ -238,9 +265,14 @@ def precheck_cells(argv: list[str]) -> list[CheckedCell]:
     ``sweep_string_iterator`` (so ranges and ``choice(...)`` work) — and each cell is
     composed with its overrides and :func:`resolve`-d.
 
+    Without ``-m`` the config is one cell, as Hydra runs it, even when the selected
+    experiment declares a sweep; ``whole_sweeps=True`` (``aoa-run``) refuses that instead,
+    with the fix (add ``-m``), unless the command line sets every swept key itself.
+
     Returns every cell (:class:`CheckedCell`: resolved config, directory, overrides), in
-    Hydra's job order (one for a single run). Raises :class:`ConfigError` for the first bad cell, naming the key; its
-    ``overrides`` attribute lists that cell's overrides.
+    Hydra's job order (one for a single run). Raises :class:`ConfigError` for the first bad
+    cell, naming the key (an unknown key with the nearest valid ones); its ``overrides``
+    attribute lists that cell's overrides.
     """
     from hydra._internal.config_loader_impl import ConfigLoaderImpl
     from hydra._internal.core_plugins.basic_sweeper import BasicSweeper
@@ -285,6 +317,14 @@ def precheck_cells(argv: list[str]) -> list[CheckedCell]:
                 if o.is_sweep_override():
                     raise ConfigError(o.get_key_element(), f"{o.input_line!r} is a sweep: add "
                                       "-m (--multirun), or write a list as key=[a,b]")
+            declared = _declared_sweep(base, parsed) if whole_sweeps else {}
+            if declared:
+                experiment = OmegaConf.select(base, "experiment")
+                what = f"experiment={experiment}" if experiment else "the config"
+                swept = " ".join(f"{k}={v}" for k, v in declared.items())
+                raise ConfigError("experiment" if experiment else "hydra.sweeper.params",
+                                  f"{what} declares a sweep ({swept}): add -m (--multirun) "
+                                  "to run all of its cells, or set those keys to one value")
             cells, study = [overrides], None
         else:
             try:
@@ -317,6 +357,7 @@ def precheck_cells(argv: list[str]) -> list[CheckedCell]:
         bases: dict = {}
         results = []
         for cell in cells:
+            key = None
             try:
                 parsed_cell = parser.parse_overrides(cell)
                 groups, values = [], []
@@ -330,7 +371,7 @@ def precheck_cells(argv: list[str]) -> list[CheckedCell]:
                 cfg = copy.deepcopy(bases[key])
                 ConfigLoaderImpl._apply_overrides_to_config(values, cfg)
             except Exception as exc:  # noqa: BLE001
-                err = _translate_hydra(exc, cell)
+                err = _suggesting(_translate_hydra(exc, cell), bases.get(key))
                 raise ConfigError(err.key, err.rule, cell) from None
             code_key = _hydra_code_key(cfg._get_node("hydra")) if "hydra" in cfg else None
             if code_key:

@@ -268,6 +268,17 @@ class ConfigError(ValueError):
         e = err.within(prefix)
         return cls(e.key, e.rule)
 
+    def with_suggestions(self, planner: Optional[str] = None, estimator: Optional[str] = None,
+                         beacons: Optional[str] = None) -> "ConfigError":
+        """This error, an unknown key's rule naming the nearest keys of a config with these
+        options (``"unknown key; did you mean planner.l?"``, :mod:`pipeline.reference`)."""
+        if self.rule != "unknown key" or self.key.startswith("hydra."):
+            return self
+        from pipeline.reference import unknown_key_rule, valid_keys
+
+        keys = valid_keys(planner=planner, estimator=estimator, beacons=beacons)
+        return ConfigError(self.key, unknown_key_rule(self.key, keys), self.overrides)
+
 
 _ARTICLES = {"Integer": "an integer", "Float": "a number", "Boolean": "a boolean (true/false)",
              "String": "a string"}
@@ -386,7 +397,10 @@ def _typed(container: dict) -> dict:
         return OmegaConf.to_container(typed, resolve=True, throw_on_missing=True,
                                       enum_to_str=True)
     except oc_errors.OmegaConfBaseException as exc:
-        raise from_omegaconf(exc) from None
+        beacons = (container.get("scenario") or {}).get("beacons") or {}
+        raise from_omegaconf(exc).with_suggestions(
+            container["planner"]["name"], container["estimator"]["name"],
+            beacons.get("kind") if isinstance(beacons, Mapping) else None) from None
 
 
 def _beacons_of_kind(beacons: dict) -> dict:
@@ -486,15 +500,65 @@ def resolve(cfg: DictConfig | Mapping) -> dict:
     return validated(_typed(container))
 
 
-def parameter_table(params_class) -> list[dict]:
-    """One row per parameter of a :class:`Params` class: name, type, default, unit, rule,
-    meaning (for documentation and ``--help`` style listings)."""
+def type_text(tp, inner: bool = False) -> str:
+    """A parameter type as the reference writes it: ``int``, ``float or null``,
+    ``list of 3 float``, ``list of [float, float]``, ``list of {beacon, time}``."""
+    tp, optional = unwrap_optional(tp)
+    if tp in _SCALARS:
+        out = tp.__name__
+    elif tp is Any:
+        out = "mapping"
+    elif isinstance(tp, type) and issubclass(tp, Params):
+        out = "{" + ", ".join(f.name for f in dataclasses.fields(tp)) + "}"
+    elif typing.get_origin(tp) is tuple:
+        args = typing.get_args(tp)
+        if len(args) == 2 and args[1] is Ellipsis:
+            out = f"list of {type_text(args[0], inner=True)}"
+        elif not inner and args and all(a == args[0] for a in args) and args[0] in _SCALARS:
+            out = f"list of {len(args)} {args[0].__name__}"
+        else:
+            out = "[" + ", ".join(type_text(a, inner=True) for a in args) + "]"
+    else:
+        out = str(tp).replace("typing.", "")
+    return f"{out} or null" if optional else out
+
+
+def parameter_table(params_class, prefix: str = "", values: Optional[Mapping] = None
+                    ) -> list[dict]:
+    """One row per config key of a :class:`Params` class: ``key`` (dotted under
+    ``prefix``), ``name``, ``type`` (:func:`type_text`), ``default`` (plain data;
+    :data:`dataclasses.MISSING` for a required field), ``unit``, ``rule`` (the texts of
+    its rules), ``doc`` (its meaning), ``depth`` (0 for the class's own fields).
+
+    A nested parameter set (``planner.lookahead_ukf``) has its own row, then one row per
+    field (``planner.lookahead_ukf.alpha``), whose defaults are the nested default's values
+    (``values`` overrides the defaults of the class's own fields); the entries of a list of
+    parameter sets (``scenario.loss``) are the rows ``scenario.loss[i].beacon``, ...
+    The reference (:mod:`pipeline.reference`), ``aoa-run --help`` and the key suggestions
+    of an unknown key are built from these rows."""
     hints = params_class.type_hints()
     rows = []
     for f in dataclasses.fields(params_class):
         info = field_info(f)
-        default = None if f.default is dataclasses.MISSING else plain(f.default)
-        rows.append({"name": f.name, "type": str(hints[f.name]).replace("typing.", ""),
-                     "default": default, "unit": info.unit,
-                     "rule": ", ".join(r.text for r in info.rules), "doc": info.doc})
+        key = f"{prefix}.{f.name}" if prefix else f.name
+        if values is not None and f.name in values:
+            default = values[f.name]
+        else:
+            default = dataclasses.MISSING if f.default is dataclasses.MISSING else plain(f.default)
+        tp = hints[f.name]
+        rows.append({"key": key, "name": f.name, "type": type_text(tp), "default": default,
+                     "unit": info.unit, "rule": ", ".join(r.text for r in info.rules),
+                     "doc": info.doc, "depth": 0})
+        inner, _ = unwrap_optional(tp)
+        nested, sub_key, sub_values = None, key, None
+        if isinstance(inner, type) and issubclass(inner, Params):
+            nested, sub_values = inner, default if isinstance(default, Mapping) else None
+        elif typing.get_origin(inner) is tuple:
+            args = typing.get_args(inner)
+            if (len(args) == 2 and args[1] is Ellipsis and isinstance(args[0], type)
+                    and issubclass(args[0], Params)):
+                nested, sub_key = args[0], f"{key}[i]"
+        if nested is not None:
+            for row in parameter_table(nested, sub_key, sub_values):
+                rows.append({**row, "depth": row["depth"] + 1})
     return rows
