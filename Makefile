@@ -1,30 +1,50 @@
 # aoa-ipp — every target sets up its own virtual environment (.venv) from pyproject.toml.
+# A variable documented by a `#: NAME meaning` line above it is listed by `make help` with
+# its value (`make sweep RUNS=10` sets it for one command).
+#: PYTHON the Python that creates .venv
 PYTHON ?= python3
 VENV   := .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed-stamp
+#: RUNS Monte Carlo runs per cell (sweep, leaderboard, bench)
 RUNS   ?= 100
-# independent replications of the sweep (a sweep over seed=0,...,REPS-1); 1 = the paper's experiment
+# REPS is another name for REPLICATIONS
 REPS   ?= 1
-SWEEP_DIR = $(if $(filter 1,$(REPS)),$(OUT)/table2_3,$(OUT)/table2_3_x$(REPS))
-SWEEP_SEEDS = $(if $(filter 1,$(REPS)),,seed=$(shell seq -s, 0 $$(($(REPS) - 1))))
+#: REPLICATIONS independent replications of the sweep, over seed=0,...,REPLICATIONS-1 (1 = the paper's experiment; REPS is an alias)
+REPLICATIONS ?= $(REPS)
+SWEEP_DIR = $(if $(filter 1,$(REPLICATIONS)),$(OUT)/table2_3,$(OUT)/table2_3_x$(REPLICATIONS))
+SWEEP_SEEDS = $(if $(filter 1,$(REPLICATIONS)),,seed=$(shell seq -s, 0 $$(($(REPLICATIONS) - 1))))
+#: OUT where the sweep's cells go
 OUT    ?= results
+#: CI_OUT where the CI sweep's cells go (removed first)
 CI_OUT ?= results/ci
 CI_EXPERIMENTS := ci_s1 ci_s4 ci_s4_lsla
-# issue 10's leaderboard: three experiments into one root; what the document says of the machine
+# the leaderboard: three experiments into one root
 LEADERBOARD_EXPERIMENTS := leaderboard leaderboard_lsla1 leaderboard_rig
 LEADERBOARD_DIR = $(OUT)/leaderboard
+#: MACHINE what docs/LEADERBOARD.md says of the machine
 MACHINE ?= $(shell nproc) cores
 # extra aoa-run overrides for every leaderboard experiment (a quick look: RUNS=10
 # LEADERBOARD_ARGS="scenario.duration=100 scenario.window_s=50"; the document says so)
+#: LEADERBOARD_ARGS extra aoa-run overrides for every leaderboard experiment
 LEADERBOARD_ARGS ?=
 export RERUN_ANALYTICS := 0
 
 .DEFAULT_GOAL := help
 .PHONY: help venv test test-all sweep analyze ci-sweep check baselines leaderboard bench soak clean
 
-help:  ## list the targets
-	@grep -E '^[a-z-]+:.*## ' $(MAKEFILE_LIST) | awk 'BEGIN{FS=":.*## "}{printf "  make %-12s %s\n", $$1, $$2}'
+# the documented variables, and each one's value as this make sees it (for `make help`)
+HELP_VARIABLES = $(shell sed -n 's/^\#: \([A-Z_][A-Z_0-9]*\) .*/\1/p' $(firstword $(MAKEFILE_LIST)))
+HELP_VALUES = $(foreach v,$(HELP_VARIABLES) SWEEP_DIR,$(v)='$(subst ','\'',$($(v)))')
+
+help:  ## list the targets and the variables with their values
+	@echo "targets:"
+	@grep -E '^[a-z-]+:.*## ' $(firstword $(MAKEFILE_LIST)) | $(HELP_VALUES) awk -v names='$(HELP_VARIABLES) SWEEP_DIR' \
+	  'BEGIN{FS=":.*## "; n = split(names, v, " ")} \
+	  {d = $$2; for (i = 1; i <= n; i++) gsub("\\$$\\(" v[i] "\\)", ENVIRON[v[i]], d); printf "  make %-12s %s\n", $$1, d}'
+	@echo "variables (make TARGET NAME=VALUE; the value shown is the default unless set):"
+	@sed -n 's/^#: \([A-Z_][A-Z_0-9]*\) \(.*\)/\1 \2/p' $(firstword $(MAKEFILE_LIST)) | $(HELP_VALUES) \
+	  awk '{n = $$1; $$1 = ""; printf "  %-30s %s\n", n "=" ENVIRON[n], substr($$0, 2)}'
 
 $(STAMP): pyproject.toml
 	@test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
@@ -41,11 +61,11 @@ test: $(STAMP)  ## run the test suite (fast; excludes tests marked slow), one py
 test-all: $(STAMP)  ## run every test, the slow ones too
 	$(BIN)/python -m pytest -q -n logical
 
-sweep: $(STAMP)  ## reproduce the paper's Tables 2-3 (scenario 1, l=1..4 x m=3..7, RUNS runs each; REPS=10: ten replications; resumable)
+sweep: $(STAMP)  ## reproduce the paper's Tables 2-3 (scenario 1, l=1..4 x m=3..7, RUNS runs each; REPLICATIONS=10: ten replications; resumable) into $(SWEEP_DIR)
 	$(BIN)/aoa-run -m experiment=table2_3 runs=$(RUNS) out=$(SWEEP_DIR) $(SWEEP_SEEDS)
 	$(BIN)/aoa-analyze $(SWEEP_DIR)
 
-analyze: $(STAMP)  ## analyze the sweep in $(OUT)/table2_3 (REPS=10: $(OUT)/table2_3_x10) again (tables, figures, metrics.json)
+analyze: $(STAMP)  ## analyze the sweep in $(SWEEP_DIR) again (REPLICATIONS=10: $(OUT)/table2_3_x10; tables, figures, metrics.json)
 	$(BIN)/aoa-analyze $(SWEEP_DIR)
 
 ci-sweep: $(STAMP)  ## run the small fixed CI sweep afresh (scenario 1 at l=1..3, m=3; scenario 4 shortened, LSLA and RIG)

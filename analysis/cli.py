@@ -312,9 +312,28 @@ def _metrics_help() -> str:
     return "\n".join(lines)
 
 
+#: The subcommands of ``aoa-analyze``: name -> (module, its arguments); --help lists them.
+SUBCOMMANDS = {"compare": ("analysis.compare", "A B")}
+
+
+def _subcommands_help() -> str:
+    """The subcommand list of ``--help``: usage and the first line of each module's doc."""
+    import importlib
+
+    lines = ["commands:"]
+    for name, (module, args) in SUBCOMMANDS.items():
+        doc = (importlib.import_module(module).__doc__ or "").strip().split("\n\n")[0]
+        first = " ".join(doc.split()).split(": ", 1)[-1].rstrip(".")
+        lines.append(f"  {PROG} {name} {args}: {first}; {PROG} {name} --help for its options")
+    return "\n".join(lines)
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog=PROG, description=__doc__.split("\n\n")[0],
-                                epilog=_metrics_help(),
+                                usage=f"%(prog)s PATH [options]\n       " + "\n       ".join(
+                                    f"%(prog)s {n} {a} [options]"
+                                    for n, (_, a) in SUBCOMMANDS.items()),
+                                epilog=_subcommands_help() + "\n\n" + _metrics_help(),
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("path", help="a cell directory or a sweep directory of cells")
     p.add_argument("--window-s", type=float, default=None,
@@ -352,9 +371,9 @@ def _fail(msg: str, code: int = 2) -> int:
 
 def main(argv=None) -> int:
     argv = sys.argv[1:] if argv is None else list(argv)
-    if argv[:1] == ["compare"]:  # aoa-analyze compare A B (analysis/compare.py)
-        from .compare import main as compare_main
-        return compare_main(argv[1:])
+    if argv[:1] and argv[0] in SUBCOMMANDS:  # aoa-analyze compare A B (analysis/compare.py)
+        import importlib
+        return importlib.import_module(SUBCOMMANDS[argv[0]][0]).main(argv[1:])
     args = build_parser().parse_args(argv)
     root = Path(args.path)
     if not root.exists():

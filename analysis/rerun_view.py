@@ -2,7 +2,9 @@
 
 PATH is one run file (``run_0003.mcap``), a cell directory, whose runs are overlaid in one
 recording with the cell's analysis, or a sweep directory of analysed cells. With ``--save`` the recording is only written to an ``.rrd`` file (headless);
-otherwise it is written to a temporary ``.rrd`` that a Rerun Viewer bound to 127.0.0.1 opens.
+otherwise it is written to a temporary ``.rrd`` that a Rerun Viewer bound to 127.0.0.1 opens;
+without a display (neither ``DISPLAY`` nor ``WAYLAND_DISPLAY`` set on Linux) aoa-view stops
+at once, exit status 2, and suggests ``--save``.
 
 Entity layout (``run_XXXX`` is the run index, k = 0..K the step):
 
@@ -640,6 +642,11 @@ def main(argv: list[str] | None = None) -> int:
     if not args.path.exists():
         print(f"aoa-view: {args.path}: no such file or directory", file=err)
         return 1
+    if args.save is None and not has_display():
+        print(f"aoa-view: no display to open the viewer on ({' and '.join(DISPLAY_VARIABLES)} "
+              "are unset): write the recording with --save FILE.rrd and open that file where "
+              "there is a display (rerun FILE.rrd)", file=err)
+        return 2
     max_runs = args.max_runs if args.max_runs and args.max_runs > 0 else None
     from analysis.load import find_cells, is_cell_dir
 
@@ -683,9 +690,25 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     try:
         env = dict(os.environ, RERUN_ANALYTICS="0")
-        return subprocess.call(viewer_command(target), env=env)
+        status = subprocess.call(viewer_command(target), env=env)
     finally:
         tmpdir.cleanup()
+    if status != 0:
+        print(f"aoa-view: the viewer exited with status {status}; --save FILE.rrd writes the "
+              "recording without one", file=err)
+    return status
+
+
+#: The environment variables of an X11 or Wayland display (Linux and the BSDs).
+DISPLAY_VARIABLES = ("DISPLAY", "WAYLAND_DISPLAY")
+
+
+def has_display() -> bool:
+    """Whether a viewer window can open: on Linux and the BSDs, a display variable is set;
+    macOS and Windows always have one."""
+    if not sys.platform.startswith(("linux", "freebsd", "openbsd", "netbsd")):
+        return True
+    return any(os.environ.get(v) for v in DISPLAY_VARIABLES)
 
 
 #: The only address the viewer started by ``aoa-view`` listens on.

@@ -14,8 +14,9 @@ reported with each median.
     python bench/bench.py --only deep     # only the deep planners (tree, cem), merged into
                                           # the existing bench.json
     python bench/bench.py --only replications  # batched throughput, the sweep, and what they
-                                          # imply for `make sweep REPS=10` (issue 11), merged
-    python bench/bench.py --only replications --reps 10  # the same, measuring REPS=10 itself
+                                          # imply for `make sweep REPLICATIONS=10`, merged
+    python bench/bench.py --only replications --replications 10  # the same, measuring
+                                          # REPLICATIONS=10 itself (--reps: the same flag)
 """
 from __future__ import annotations
 
@@ -151,7 +152,7 @@ def sweep_grid() -> tuple[list[tuple[int, int]], int]:
 def replications_projection(batched: list[dict], sweep: dict, reps: int = 10,
                             target_s: float = 900.0) -> dict:
     """What the measured sweep (``sweep["reps"]`` replications) implies for ``make sweep
-    REPS=reps`` on this machine.
+    REPLICATIONS=reps`` on this machine.
 
     ``projected_s``: the measured sweep (runs + analysis, wall) scaled to ``reps``
     replications (``measured_reps == reps``: it was that sweep itself). ``kernel_bound_s``:
@@ -306,7 +307,8 @@ def run_measured(cmd, env=None):
 
 def bench_sweep(runs: int, workdir: Path, reps: int = 1):
     """The Tables 2-3 sweep through the real console scripts, then its analysis — what
-    ``make sweep RUNS=runs REPS=reps`` runs (``reps`` > 1: a sweep over seed=0..reps-1 too)."""
+    ``make sweep RUNS=runs REPLICATIONS=reps`` runs (``reps`` > 1: a sweep over
+    seed=0..reps-1 too)."""
     bin_dir = Path(sys.executable).parent
     out = workdir / ("table2_3" if reps == 1 else f"table2_3_x{reps}")
     env = dict(os.environ, RERUN_ANALYTICS="0")
@@ -360,9 +362,9 @@ def main(argv=None):
     ap.add_argument("--speed-runs", type=int, default=50,
                     help="runs per cell of the old-vs-new CPU comparison (bench/sweep_speed.py); 0: skip")
     ap.add_argument("--workdir", type=Path, default=None, help="where the sweep is written (default: a temp dir)")
-    ap.add_argument("--reps", type=int, default=1,
+    ap.add_argument("--replications", "--reps", dest="reps", type=int, default=1,
                     help="with --only replications: measure the sweep with this many replications "
-                         "(10: `make sweep REPS=10` itself, ~50 min on 2 cores) instead of projecting from one")
+                         "(10: `make sweep REPLICATIONS=10` itself) instead of projecting from one")
     ap.add_argument("--only", choices=("deep", "replications"), default=None,
                     help="run only this section and merge it into the existing bench.json")
     args = ap.parse_args(argv)

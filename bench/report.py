@@ -54,17 +54,17 @@ def markdown(result: dict) -> str:
                      f"{'met' if x['median'] >= 2 else 'missed'} |")
         proj = sp.get("projected_reps10_simulation_s_on_2_cores")
         if isinstance(proj, dict):
-            lines.append(f"| `make sweep REPS=10` simulation + writing on 2 cores, projected from "
+            lines.append(f"| `make sweep REPLICATIONS=10` simulation + writing on 2 cores, projected from "
                          f"the new CPU per run (this load) | <= 15 min | {proj['new'] / 60:.1f} min "
                          f"(old {proj['old'] / 60:.1f} min), analysis not included | "
                          f"{'met' if proj['new'] <= 900 else 'missed'} |")
     rp = result.get("replications")
     if rp:
-        how = ("measured (`python bench/bench.py --only replications --reps "
+        how = ("measured (`python bench/bench.py --only replications --replications "
                f"{rp['reps']}`, runs and analysis)" if rp.get("measured_reps") == rp["reps"]
                else f"projected: {rp['reps']} x the sweep above" if rp.get("measured_reps", 1) == 1
                else f"projected from a measured sweep of {rp['measured_reps']} replications")
-        lines.append(f"| `make sweep REPS={rp['reps']}` on {rp['cores']} cores, {how} | "
+        lines.append(f"| `make sweep REPLICATIONS={rp['reps']}` on {rp['cores']} cores, {how} | "
                      f"<= {rp['target_s'] / 60:.0f} min | {rp['projected_s'] / 60:.1f} min | "
                      f"{'met' if rp['projected_s'] <= rp['target_s'] else 'missed'} |")
         lines.append(f"| the same, its LSLA look-ahead alone: {rp['node_evaluations']:.3g} node evaluations at "

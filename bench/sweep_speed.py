@@ -177,7 +177,7 @@ def summarize(per_cell: dict, runs: int, repeats: int, batch: dict) -> dict:
 
 
 def project(result: dict) -> dict:
-    """``make sweep REPS=10`` (20 000 runs of the full scenario on 2 cores, simulation and
+    """``make sweep REPLICATIONS=10`` (20 000 runs of the full scenario on 2 cores, simulation and
     writing): the new CPU per run, scaled by the full run's steps over the measured ones when
     ``scenario.duration`` was shortened (per-step costs dominate a run's)."""
     from aoa_ipp.simulate import ScenarioParams
@@ -226,7 +226,7 @@ def main(argv=None):
     c = result["cpu_s_per_run"]
     print(f"sweep_speed: CPU per run old {1e3 * c['old']['median']:.1f} ms, new "
           f"{1e3 * c['new']['median']:.1f} ms: x{result['speedup_cpu']['median']:.2f}; "
-          f"REPS=10 simulation on 2 cores ~{result['projected_reps10_simulation_s_on_2_cores']['new'] / 60:.1f} min; "
+          f"REPLICATIONS=10 simulation on 2 cores ~{result['projected_reps10_simulation_s_on_2_cores']['new'] / 60:.1f} min; "
           f"wrote {args.out}")
 
 
