@@ -158,3 +158,24 @@ def test_links_to_model_sections_resolve(path):
     anchors = {github_anchor(title) for _, title, _ in headings(read(MODEL))}
     links = re.findall(r"\]\((?:docs/)?MODEL\.md#([^)]+)\)", read(path))
     assert all(a in anchors for a in links), [a for a in links if a not in anchors]
+
+
+# ------------------------------------------------------------------ docs/CONFIG.md
+def test_config_reference_is_the_generated_one(tmp_path):
+    """docs/CONFIG.md is what ``python -m pipeline.reference --update-doc`` writes from the
+    parameter declarations; the command rewrites a stale copy."""
+    import subprocess
+    import sys
+
+    from pipeline import reference
+
+    doc = ROOT / "docs" / "CONFIG.md"
+    assert read(doc) == reference.markdown(), \
+        "docs/CONFIG.md is stale: run python -m pipeline.reference --update-doc"
+    stale = read(doc).replace("| `planner.l` | int | `3` |", "| `planner.l` | int | `4` |")
+    assert stale != read(doc)
+    copy = tmp_path / "CONFIG.md"
+    copy.write_text(stale, encoding="utf-8")
+    subprocess.run([sys.executable, "-m", "pipeline.reference", "--update-doc", str(copy)],
+                   cwd=ROOT, check=True, capture_output=True, timeout=300)
+    assert copy.read_text(encoding="utf-8") == read(doc)
