@@ -1,6 +1,6 @@
 """``aoa-run``: the Hydra entry point of the experiment pipeline.
 
-    aoa-run experiment=fig6 runs=100
+    aoa-run -m experiment=fig6 runs=100
     aoa-run scenario=s4 planner=rig planner.r_near=10
     aoa-run -m experiment=table2_3 planner.l=1,2,3,4 planner.m=3,4,5,6,7
     aoa-run runner=dask runner.address=tcp://127.0.0.1:8786 ...

@@ -25,11 +25,11 @@ import argparse
 import dataclasses
 import difflib
 import re
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Iterable, Mapping, Optional
 
-from aoa_ipp.registry import beacon_models, estimators, planners
+from aoa_ipp.registry import beacon_models
 from aoa_ipp.simulate import ScenarioParams
 from pipeline.schema import (CHOSEN_BY_NAME, DEFAULT_OPTION, JobParams, RunnerParams,
                              _beacons_of_kind, conf_dir, parameter_table)
@@ -54,7 +54,6 @@ class Section:
     rows: list[dict]
     option: Optional[tuple[str, str]] = None
     origin: str = ""
-    notes: list[str] = field(default_factory=list)
 
 
 # ---------------------------------------------------------------------------------------
@@ -392,8 +391,7 @@ def keys_text(configs: list[dict]) -> str:
         return lines + [""]
 
     out = block("job", job_section().rows, first)
-    scen = [r for r in scenario_rows()]
-    out += block(f"scenario (scenario={first['scenario']['name']})", scen, first)
+    out += block(f"scenario (scenario={first['scenario']['name']})", scenario_rows(), first)
     by_kind = {s.option[1]: s for s in beacon_sections()}
     for kind in kinds:
         config = next(c for c in configs if c["scenario"]["beacons"]["kind"] == kind)
