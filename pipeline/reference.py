@@ -314,8 +314,8 @@ def markdown(builtin_only: bool = True) -> str:
     out += ["## Job", "", secs["job"].intro, "", *_table(secs["job"].rows), ""]
     out += ["## Scenario", "",
             "`scenario.*`: the vehicle model, the sensor, the start, the prior and the beacons "
-            "of a run. The defaults are the paper's scenario 1; each `scenario=` option sets "
-            "the values of the table after this one.", "", *_table(secs["scenario"].rows), ""]
+            "of a run. The defaults are the paper's scenario 1; what each `scenario=` option "
+            "sets instead is in the table Scenario options below.", "", *_table(secs["scenario"].rows), ""]
     for name in beacon_models.names():
         sec = secs[f"scenario.beacons.kind={name}"]
         out += [f"### `{sec.title}`", "", f"{sec.intro}.", "", *_table(sec.rows), ""]
