@@ -104,6 +104,7 @@ def test_aoa_view_launches_exactly_that_command(tmp_path, monkeypatch, reference
         return 0
 
     monkeypatch.setattr(rv.subprocess, "call", fake_call)
+    monkeypatch.setenv("DISPLAY", ":0")  # a display for the (faked) viewer to open on
     with cases("aoa-view without --save: the launched command"):
         assert rv.main([str(cells[3]), "--max-runs", "2"]) == 0
         (cmd, env), = launched
