@@ -15,7 +15,8 @@ reported with each median.
                                           # the existing bench.json
     python bench/bench.py --only replications  # batched throughput, the sweep, and what they
                                           # imply for `make sweep REPLICATIONS=10`, merged
-    python bench/bench.py --only replications --reps 10  # the same, measuring REPLICATIONS=10 itself
+    python bench/bench.py --only replications --replications 10  # the same, measuring
+                                          # REPLICATIONS=10 itself (--reps: the same flag)
 """
 from __future__ import annotations
 
@@ -306,7 +307,8 @@ def run_measured(cmd, env=None):
 
 def bench_sweep(runs: int, workdir: Path, reps: int = 1):
     """The Tables 2-3 sweep through the real console scripts, then its analysis — what
-    ``make sweep RUNS=runs REPLICATIONS=reps`` runs (``reps`` > 1: a sweep over seed=0..reps-1 too)."""
+    ``make sweep RUNS=runs REPLICATIONS=reps`` runs (``reps`` > 1: a sweep over
+    seed=0..reps-1 too)."""
     bin_dir = Path(sys.executable).parent
     out = workdir / ("table2_3" if reps == 1 else f"table2_3_x{reps}")
     env = dict(os.environ, RERUN_ANALYTICS="0")
@@ -369,7 +371,7 @@ def main(argv=None):
     ap.add_argument("--speed-runs", type=int, default=50,
                     help="runs per cell of the old-vs-new CPU comparison (bench/sweep_speed.py); 0: skip")
     ap.add_argument("--workdir", type=Path, default=None, help="where the sweep is written (default: a temp dir)")
-    ap.add_argument("--reps", type=int, default=1,
+    ap.add_argument("--replications", "--reps", dest="reps", type=int, default=1,
                     help="with --only replications: measure the sweep with this many replications "
                          "(10: `make sweep REPLICATIONS=10` itself) instead of projecting from one")
     ap.add_argument("--only", choices=("deep", "replications"), default=None,
