@@ -90,7 +90,7 @@ def task(cfg: DictConfig):
         raise RuntimeError(f"{cell_dir}: {result.failed} of {result.runs} runs failed "
                            "(see cell.json)")
     if is_optuna(hc):
-        return trial_value(cell_dir)  # the optuna sweeper's objective (pipeline/tune.py)
+        return trial_value(cell_dir)  # the study's value of the trial (pipeline/tune.py)
     return {"cell_dir": str(result.cell_dir), "ok": result.ok, "failed": result.failed}
 
 
@@ -120,9 +120,7 @@ def main(argv: list[str] | None = None) -> int:
             if dry_run:
                 return _dry_run(checked, recompute)
             stale = _check_directories(checked, recompute)
-            study = checked[0].study if checked else None
-            if study is not None:
-                argv = _resume_study(argv, study)
+            if checked and checked[0].study is not None:
                 cells = None  # the study chooses the cells: no sweep total
         except (ValueError, CellConflict) as exc:  # ConfigError is a ValueError
             if os.environ.get("HYDRA_FULL_ERROR") == "1":
@@ -174,19 +172,6 @@ def main(argv: list[str] | None = None) -> int:
         _error("interrupted; run the same command again to resume")
         return EXIT_INTERRUPTED
     return EXIT_FAILED_RUNS if session.failed else EXIT_OK
-
-
-def _resume_study(argv: list[str], study) -> list[str]:
-    """``argv`` with the overrides that resume the optuna study
-    (:func:`pipeline.tune.resume_overrides`: the trials still to run, the sampler's seed)."""
-    from pipeline.tune import resume_overrides
-
-    extra = resume_overrides(study)
-    todo = int(extra[0].split("=", 1)[1])
-    print(f"aoa-run: optuna study {study.name!r} ({study.storage}): "
-          f"{study.n_trials - todo} of {study.n_trials} trials done, {todo} to run", flush=True)
-    keys = tuple(o.split("=", 1)[0] + "=" for o in extra)
-    return [a for a in argv if not a.startswith(keys)] + extra
 
 
 def _check_directories(checked, recompute: bool) -> list[str]:

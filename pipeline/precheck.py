@@ -22,7 +22,7 @@ from omegaconf import errors as oc_errors
 
 from pipeline.schema import (CHOSEN_BY_NAME, ConfigError, conf_dir, from_omegaconf,
                              register_configs, resolve)
-from pipeline.tune import Study, allowed_target, edge_cells, is_optuna, study_of
+from pipeline.tune import Study, edge_cells, is_optuna, search_space, study_of
 
 
 #: The only code-naming keys allowed in the ``hydra`` node: Hydra itself only instantiates
@@ -42,8 +42,7 @@ def _hydra_code_key(hydra_node: Any) -> Optional[str]:
         if isinstance(node, (DictConfig, Mapping)):
             for k in list(node.keys()):
                 sub = f"{path}.{k}"
-                if str(k) in ("_target_", "()") and sub not in _HYDRA_PLUGIN_TARGETS \
-                        and not allowed_target(sub, node[k]):
+                if str(k) in ("_target_", "()") and sub not in _HYDRA_PLUGIN_TARGETS:
                     return sub
                 try:
                     child = node._get_node(k) if isinstance(node, DictConfig) else node[k]
@@ -180,6 +179,15 @@ class _Composer:
                                          run_mode=run_mode, with_log_configuration=False, **kw)
 
 
+def _check_search_space(swept) -> None:
+    """The study's search space as the sweeper will build it (:func:`search_space`)."""
+    try:
+        search_space(swept)
+    except ImportError:
+        raise ConfigError("hydra.sweeper", "optuna_study needs the tune extra (pip install "
+                          "'aoa-ipp[tune]', or -e '.[tune]' in a checkout)") from None
+
+
 @dataclass(frozen=True)
 class CheckedCell:
     """One cell of a prechecked command line: its resolved ``config``, its output
@@ -303,6 +311,8 @@ def precheck_cells(argv: list[str]) -> list[CheckedCell]:
                 swept = OverridesParser.create(config_loader=composer.hydra.config_loader) \
                     .parse_overrides(lines)
                 study = study_of(base.hydra) if is_optuna(base.hydra) else None
+                if study is not None:
+                    _check_search_space(swept)
                 batches = (edge_cells(swept) if study is not None
                            else BasicSweeper.split_arguments(swept, None)[0])
             except HydraException as exc:

@@ -221,12 +221,16 @@ def option_schema(group: str, name: str):
 
 def register_configs() -> None:
     """Store the schemas in Hydra's ConfigStore (idempotent; storing again replaces):
-    ``aoa_schema`` (the primary schema, first in ``config.yaml``'s defaults) and one option
-    per registered planner and estimator in the groups ``planner`` and ``estimator``."""
+    ``aoa_schema`` (the primary schema, first in ``config.yaml``'s defaults), one option
+    per registered planner and estimator in the groups ``planner`` and ``estimator``, and
+    the study sweeper's ``hydra/sweeper=optuna_study`` (:mod:`pipeline.tune`)."""
     from hydra.core.config_store import ConfigStore
+
+    from pipeline.tune import SWEEPER_OPTION, sweeper_schema
 
     cs = ConfigStore.instance()
     cs.store(name=SCHEMA_NAME, node=root_schema())
+    cs.store(group="hydra/sweeper", name=SWEEPER_OPTION, node=sweeper_schema())
     for group, registry in CHOSEN_BY_NAME.items():
         for name in registry.names():
             try:

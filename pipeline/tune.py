@@ -1,81 +1,134 @@
-"""``aoa-run`` with Hydra's optuna sweeper (``hydra/sweeper=optuna``; the ``tune`` extra).
+"""``aoa-run`` driving an Optuna study (``hydra/sweeper=optuna_study``; the ``tune`` extra).
 
     aoa-run -m experiment=rig_optuna          # conf/experiment/rig_optuna.yaml; resumes
 
-The sweeper asks its study for a trial, ``aoa-run`` runs that trial's cell as any other cell
-(in ``<hydra.sweep.dir>/<override_dirname>``) and hands back :func:`trial_value`: log10 of the
+The sweeper (:class:`hydra_plugins.aoa_ipp_sweeper.study_sweeper.StudySweeper`, a Hydra
+plugin that hands every step to :func:`run_study`) asks the study for a trial, ``aoa-run``
+runs that trial's cell as any other cell (in ``<hydra.sweep.dir>/<override_dirname>``, through
+the launcher, so with the real runner) and tells the study :func:`trial_value`: log10 of the
 cell's final-window average objective (``avg_objective`` of its ``metrics.json``, which the
-task writes with :func:`analysis.cli.analyze_cell`). Three things differ from the basic
-sweeper:
+task writes with :func:`analysis.cli.analyze_cell`). The study's settings
+(``hydra.sweeper.*``) are declared once, in :class:`StudyParams`; the searched parameters are
+``hydra.sweeper.params`` in Hydra's sweep syntax (:func:`search_space`). What differs from the
+basic sweeper:
 
 - the precheck cannot list the cells (the study chooses them), so it checks every value at
   the edge of each searched range one parameter at a time (:func:`edge_cells`);
-- a re-run resumes the study in its storage (``sqlite:///<sweep dir>/optuna.db`` in the
-  experiment files) and asks only for the trials still missing: ``hydra.sweeper.n_trials``
-  is lowered by the completed trials already stored (:func:`remaining_trials`), where the
-  sweeper itself would run ``n_trials`` more every time; a seeded sampler is reseeded with
-  ``seed + completed trials`` (:func:`resume_overrides`), or it would draw the same startup
-  points as the first session and ask again for trials already done. A trial that was
-  interrupted stays
-  ``RUNNING`` in the study and does not count; its cell resumes if a later trial asks for the
-  same parameters;
-- ``hydra.sweeper.custom_search_space`` (code named by a config) is refused, and the one
-  nested ``_target_`` allowed is ``hydra.sweeper.sampler._target_`` naming an
-  ``optuna.samplers`` class.
+- the study lives in SQLite, ``<hydra.sweep.dir>/optuna.db`` (:func:`storage_url`), and a
+  re-run resumes it: it runs only the trials still missing to ``n_trials``
+  (:func:`remaining_trials`), and a seeded sampler is seeded with ``seed + completed
+  trials``, or it would draw the first session's start-up points again. A trial that was
+  interrupted stays ``RUNNING`` in the study and does not count; its cell resumes if a later
+  trial asks for the same parameters. A trial whose cell has no value is stored as ``FAIL``
+  and stops the sweep (the same command goes on from there);
+- configs never name code: the sampler is chosen by name (:data:`SAMPLERS`).
 """
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, Callable, Dict, Optional
 
-#: ``hydra.sweeper._target_`` of the optuna sweeper plugin.
-OPTUNA_SWEEPER = "hydra_plugins.hydra_optuna_sweeper.optuna_sweeper.OptunaSweeper"
+from aoa_ipp.schema import ParamError, Params, param, rules
+
+#: ``hydra.sweeper._target_`` of the study sweeper (Hydra plugins live in ``hydra_plugins``).
+SWEEPER_TARGET = "hydra_plugins.aoa_ipp_sweeper.study_sweeper.StudySweeper"
+#: The option of the Hydra group ``hydra/sweeper`` that selects it.
+SWEEPER_OPTION = "optuna_study"
 #: The metrics.json key a trial's value is log10 of.
 TRIAL_METRIC = "avg_objective"
-#: Samplers a config may name as ``hydra.sweeper.sampler._target_``.
-SAMPLER_PREFIX = "optuna.samplers."
+#: The study's file in the sweep directory.
+STUDY_FILE = "optuna.db"
+#: The best trial, written to the sweep directory after each session.
+RESULTS_FILE = "optimization_results.yaml"
+#: Samplers by name (``optuna.samplers`` classes).
+SAMPLERS = {"tpe": "TPESampler", "random": "RandomSampler"}
+
+
+@dataclass(frozen=True)
+class StudyParams(Params):
+    """The settings of an Optuna study over the cells of a sweep (``hydra.sweeper.*``)."""
+
+    study_name: str = param("study", doc="the study's name in its storage")
+    direction: str = param("minimize", rules.one_of("minimize", "maximize"),
+                           doc="minimize or maximize the trial value (log10 avg_objective)")
+    n_trials: int = param(10, rules.at_least(1), unit="trials",
+                          doc="completed trials the study should hold; a re-run runs only "
+                          "the missing ones")
+    sampler: str = param("tpe", rules.one_of(*SAMPLERS),
+                         doc="tpe (Optuna's TPESampler) or random (RandomSampler)")
+    seed: int | None = param(None, rules.optional(rules.at_least(0)),
+                             doc="the sampler's seed (a resumed session adds the completed "
+                             "trials); null = unseeded")
+    n_startup_trials: int = param(10, rules.at_least(0), unit="trials",
+                                  doc="tpe: random trials before the model is used")
+
+    def check(self):
+        if not self.study_name.strip():
+            raise ParamError("study_name", "must be a non-empty name")
 
 
 @dataclass(frozen=True)
 class Study:
-    """Where the optuna study of a sweep lives: ``storage`` URL, ``name``, ``n_trials`` asked,
-    and the sampler's ``seed`` (None: unseeded)."""
+    """The optuna study of a sweep: its ``storage`` URL and its :class:`StudyParams`."""
 
     storage: str
-    name: str
-    n_trials: int
-    seed: int | None = None
+    params: StudyParams
+
+    @property
+    def name(self) -> str:
+        return self.params.study_name
+
+    @property
+    def n_trials(self) -> int:
+        return self.params.n_trials
+
+
+def sweeper_schema():
+    """The structured config of ``hydra/sweeper=optuna_study``: the plugin's ``_target_``,
+    the fields of :class:`StudyParams` and ``params`` (searched key -> Hydra sweep string).
+    Registered by :func:`pipeline.schema.register_configs`."""
+    import dataclasses
+
+    from pipeline.schema import _derived_fields
+
+    fields = [("_target_", str, dataclasses.field(default=SWEEPER_TARGET))]
+    fields += _derived_fields(StudyParams)
+    fields.append(("params", Optional[Dict[str, str]], dataclasses.field(default=None)))
+    return dataclasses.make_dataclass("StudySweeperConfig", fields)
 
 
 def is_optuna(hydra_node) -> bool:
-    """Whether the composed ``hydra`` node selects the optuna sweeper."""
+    """Whether the composed ``hydra`` node selects the study sweeper."""
     sweeper = hydra_node.get("sweeper") if hydra_node is not None else None
-    return sweeper is not None and str(sweeper.get("_target_", "")) == OPTUNA_SWEEPER
+    return sweeper is not None and str(sweeper.get("_target_", "")) == SWEEPER_TARGET
 
 
-def allowed_target(key: str, value: Any) -> bool:
-    """Whether a nested ``_target_`` of the ``hydra`` node is the optuna sampler's."""
-    return key == "hydra.sweeper.sampler._target_" and str(value).startswith(SAMPLER_PREFIX)
+def storage_url(sweep_dir) -> str:
+    """The SQLite storage of the study of the sweep in ``sweep_dir``."""
+    return f"sqlite:///{Path(sweep_dir) / STUDY_FILE}"
+
+
+def study_params(sweeper) -> StudyParams:
+    """The :class:`StudyParams` of a ``hydra.sweeper`` node (or mapping); ConfigError naming
+    the full key."""
+    from omegaconf import DictConfig, OmegaConf
+
+    from pipeline.schema import ConfigError
+
+    values = OmegaConf.to_container(sweeper, resolve=True) if isinstance(sweeper, DictConfig) \
+        else dict(sweeper)
+    values = {k: v for k, v in values.items() if k not in ("_target_", "params")}
+    try:
+        return StudyParams.from_dict(values)
+    except ParamError as err:
+        raise ConfigError(f"hydra.sweeper.{err.key}", err.rule) from None
 
 
 def study_of(hydra_node) -> Study:
-    """The :class:`Study` of an optuna sweep; ValueError (naming the key) when the config
-    would not give a resumable study or names code."""
-    from pipeline.schema import ConfigError
-
-    sw = hydra_node.sweeper
-    if sw.get("custom_search_space") is not None:
-        raise ConfigError("hydra.sweeper.custom_search_space", "is not allowed (configs never "
-                          "name code to call)")
-    if not sw.get("storage") or not sw.get("study_name"):
-        raise ConfigError("hydra.sweeper.storage" if not sw.get("storage") else
-                          "hydra.sweeper.study_name", "must be set, so that a re-run resumes "
-                          "the study (e.g. storage: sqlite:///${hydra.sweep.dir}/optuna.db)")
-    seed = (sw.get("sampler") or {}).get("seed")
-    return Study(str(sw.storage), str(sw.study_name), int(sw.n_trials),
-                 None if seed is None else int(seed))
+    """The :class:`Study` of a sweep whose ``hydra`` node selects the study sweeper."""
+    return Study(storage_url(hydra_node.sweep.dir), study_params(hydra_node.sweeper))
 
 
 def edge_cells(swept) -> list[list[str]]:
@@ -104,44 +157,163 @@ def edge_cells(swept) -> list[list[str]]:
     return cells
 
 
-def sqlite_path(storage: str) -> Path | None:
-    """The database file of a ``sqlite:///PATH`` storage URL (None for other storages)."""
-    prefix = "sqlite:///"
-    return Path(storage[len(prefix):]) if storage.startswith(prefix) else None
+@dataclass(frozen=True)
+class Dimension:
+    """One searched parameter: its optuna ``distribution`` and, for a categorical one, the
+    override string of each choice (``strings``, in the distribution's order)."""
+
+    distribution: Any
+    strings: tuple[str, ...] = ()
+
+    def override(self, key: str, value) -> str:
+        """The override ``key=value`` for a value the study suggested."""
+        if self.strings:
+            choices = self.distribution.choices
+            i = next(i for i, c in enumerate(choices) if type(c) is type(value) and c == value)
+            return f"{key}={self.strings[i]}"
+        return f"{key}={int(value)}" if isinstance(value, int) else f"{key}={value!r}"
+
+
+def search_space(swept) -> tuple[dict[str, Dimension], dict[str, str]]:
+    """The searched parameters (key -> :class:`Dimension`) and the fixed overrides (key ->
+    ``key=value``) of ``swept`` (parsed Hydra overrides, later ones replacing earlier ones of
+    the same key): ``interval(a, b)`` is uniform over [a, b] (integer when both ends are
+    integers, e.g. ``int(interval(5, 100))``; log-uniform when tagged ``log``:
+    ``tag(log, interval(1, 100))``); an integer ``range(a, b, s)`` is its values
+    a, a+s, ... < b; ``choice(...)`` and any other range are categorical."""
+    from hydra.core.override_parser.types import IntervalSweep, RangeSweep, Transformer
+    from optuna.distributions import (CategoricalDistribution, FloatDistribution,
+                                      IntDistribution)
+
+    from pipeline.schema import ConfigError
+
+    searched: dict[str, Dimension] = {}
+    fixed: dict[str, str] = {}
+    for o in swept:
+        key = o.get_key_element()
+        searched.pop(key, None)
+        fixed.pop(key, None)
+        if not o.is_sweep_override():
+            fixed[key] = f"{key}={o.get_value_element_as_str()}"
+            continue
+        value = o.value()
+        try:
+            if isinstance(value, IntervalSweep):
+                log = "log" in value.tags
+                if isinstance(value.start, int) and isinstance(value.end, int):
+                    dist = IntDistribution(value.start, value.end, log=log)
+                else:
+                    dist = FloatDistribution(float(value.start), float(value.end), log=log)
+                searched[key] = Dimension(dist)
+                continue
+            strings = tuple(o.sweep_string_iterator())
+            if not strings:
+                raise ValueError("has no values")
+            if isinstance(value, RangeSweep) and not value.shuffle and all(
+                    isinstance(v, int) for v in (value.start, value.stop, value.step)) \
+                    and value.step > 0:
+                searched[key] = Dimension(IntDistribution(int(strings[0]), int(strings[-1]),
+                                                          step=value.step))
+                continue
+            choices = tuple(o.sweep_iterator(transformer=Transformer.encode))
+            searched[key] = Dimension(CategoricalDistribution(choices), strings)
+        except ValueError as exc:  # optuna's word on a range it cannot search
+            raise ConfigError(key, f"cannot search {o.input_line!r}: {exc}") from None
+    if not searched:
+        raise ConfigError("hydra.sweeper.params", "nothing to search (give a range or a "
+                          "choice, e.g. planner.step='interval(0.5, 4.0)')")
+    return searched, fixed
+
+
+def _trials(study, state: str) -> list:
+    import optuna
+
+    return study.get_trials(deepcopy=False, states=(getattr(optuna.trial.TrialState, state),))
 
 
 def completed_trials(study: Study) -> int:
     """Completed trials already stored for ``study`` (0 when neither database nor study exists)."""
     import optuna
 
-    db = sqlite_path(study.storage)
-    if db is not None and not db.exists():
+    db = Path(study.storage.removeprefix("sqlite:///"))
+    if not db.exists():
         return 0
     try:
         loaded = optuna.load_study(study_name=study.name, storage=study.storage)
     except KeyError:  # optuna: no study of that name in the storage
         return 0
-    return sum(1 for t in loaded.trials if t.state == optuna.trial.TrialState.COMPLETE)
+    return len(_trials(loaded, "COMPLETE"))
 
 
 def remaining_trials(study: Study) -> int:
-    """Trials still to run: ``n_trials`` minus the completed ones, >= 0. Creates the sqlite
-    file's directory (the sweeper opens the storage before Hydra creates the sweep directory)."""
-    db = sqlite_path(study.storage)
-    if db is not None:
-        db.parent.mkdir(parents=True, exist_ok=True)
+    """Trials still to run: ``n_trials`` minus the completed ones, >= 0."""
     return max(0, study.n_trials - completed_trials(study))
 
 
-def resume_overrides(study: Study) -> list[str]:
-    """The ``hydra.sweeper`` overrides that resume ``study``: ``n_trials`` still to run
-    (:func:`remaining_trials`) and, for a seeded sampler, ``sampler.seed`` advanced by the
-    completed trials (deterministic for a given history)."""
-    todo = remaining_trials(study)
-    out = [f"hydra.sweeper.n_trials={todo}"]
-    if study.seed is not None:
-        out.append(f"hydra.sweeper.sampler.seed={study.seed + study.n_trials - todo}")
-    return out
+def make_sampler(params: StudyParams, done: int):
+    """The sampler of a session that starts with ``done`` completed trials: a seeded one is
+    seeded with ``seed + done`` (deterministic for a given history)."""
+    import optuna
+
+    seed = None if params.seed is None else params.seed + done
+    if params.sampler == "tpe":
+        return optuna.samplers.TPESampler(seed=seed, n_startup_trials=params.n_startup_trials)
+    return optuna.samplers.RandomSampler(seed=seed)
+
+
+#: ``launch(overrides, job_index) -> hydra.core.utils.JobReturn``: run one trial's cell.
+Launch = Callable[[list, int], Any]
+
+
+def run_study(study: Study, swept, launch: Launch, sweep_dir) -> None:
+    """Run the trials of ``study`` still missing (see the module's docstring).
+
+    ``swept``: the parsed overrides (``hydra.sweeper.params``, then the command line's);
+    every trial's cell gets the fixed ones and the study's values of the searched ones.
+    Writes :data:`RESULTS_FILE` (best parameters and value) into ``sweep_dir``."""
+    import optuna
+
+    searched, fixed = search_space(swept)
+    sweep_dir = Path(sweep_dir)
+    sweep_dir.mkdir(parents=True, exist_ok=True)
+    done = completed_trials(study)
+    todo = max(0, study.n_trials - done)
+    print(f"aoa-run: optuna study {study.name!r} ({sweep_dir / STUDY_FILE}): {done} of "
+          f"{study.n_trials} trials done, {todo} to run", flush=True)
+    loaded = optuna.create_study(study_name=study.name, storage=study.storage,
+                                 sampler=make_sampler(study.params, done),
+                                 direction=study.params.direction, load_if_exists=True)
+    if loaded.direction.name.lower() != study.params.direction:
+        raise ValueError(f"hydra.sweeper.direction: the study in {sweep_dir / STUDY_FILE} "
+                         f"is to {loaded.direction.name.lower()} (a new study needs a new "
+                         "out= or study_name)")
+    distributions = {k: d.distribution for k, d in searched.items()}
+    job = len(loaded.trials)
+    for _ in range(todo):
+        trial = loaded.ask(fixed_distributions=distributions)
+        overrides = [searched[k].override(k, trial.params[k]) for k in searched]
+        overrides += list(fixed.values())
+        ret = launch(overrides, job)
+        job += 1
+        try:
+            value = float(ret.return_value)  # raises the task's exception if it failed
+        except BaseException:
+            loaded.tell(trial, state=optuna.trial.TrialState.FAIL)
+            raise
+        loaded.tell(trial, value)
+    write_results(loaded, sweep_dir)
+
+
+def write_results(study, sweep_dir) -> None:
+    """``<sweep_dir>/optimization_results.yaml``: the best trial's parameters and value."""
+    from omegaconf import OmegaConf
+
+    if not _trials(study, "COMPLETE"):
+        return
+    best = study.best_trial
+    OmegaConf.save(OmegaConf.create({"name": "optuna", "best_params": best.params,
+                                     "best_value": best.value}),
+                   Path(sweep_dir) / RESULTS_FILE)
 
 
 def trial_value(cell_dir) -> float:

@@ -1,5 +1,6 @@
-"""The RIG study's machinery (docs/REPRODUCTION.md "RIG study"): ``aoa-run`` with Hydra's
-optuna sweeper end to end (pipeline/tune.py), and the study's experiment files."""
+"""The RIG study's machinery (docs/REPRODUCTION.md "RIG study"): ``aoa-run`` driving an Optuna
+study end to end (pipeline/tune.py, hydra/sweeper=optuna_study), and the study's experiment
+files."""
 from __future__ import annotations
 
 import json
@@ -11,7 +12,8 @@ import pytest
 
 from pipeline import precheck as P
 from pipeline.schema import ConfigError
-from pipeline.tune import Study, edge_cells, resume_overrides
+from pipeline.tune import (Study, StudyParams, edge_cells, remaining_trials, run_study,
+                           search_space)
 from tests.test_pipeline_e2e import aoa_run
 
 # A tiny study: 20 s of scenario 2, 4 runs per trial (the fewest with an actual objective),
@@ -89,7 +91,7 @@ def test_optuna_study_runs_stores_and_resumes(tmp_path):
     assert len(cells_by_overrides(out)) == 3
 
 
-def test_resume_overrides_count_completed_trials_only(tmp_path):
+def test_remaining_trials_count_completed_trials_only(tmp_path):
     optuna = pytest.importorskip("optuna")  # the tune extra; installed by make venv
     storage = f"sqlite:///{tmp_path}/s.db"
     study = optuna.create_study(study_name="s", storage=storage)
@@ -99,13 +101,96 @@ def test_resume_overrides_count_completed_trials_only(tmp_path):
     study.ask()  # an interrupted trial: RUNNING, does not count
     t = study.ask()
     study.tell(t, state=optuna.trial.TrialState.FAIL)
-    assert resume_overrides(Study(storage, "s", 5, seed=7)) == [
-        "hydra.sweeper.n_trials=3", "hydra.sweeper.sampler.seed=9"]
-    assert resume_overrides(Study(storage, "s", 1)) == ["hydra.sweeper.n_trials=0"]
-    fresh = tmp_path / "new" / "dir" / "f.db"
-    assert resume_overrides(Study(f"sqlite:///{fresh}", "s", 4, seed=0)) == [
-        "hydra.sweeper.n_trials=4", "hydra.sweeper.sampler.seed=0"]
-    assert fresh.parent.is_dir() and not fresh.exists()
+    assert remaining_trials(Study(storage, StudyParams(study_name="s", n_trials=5))) == 3
+    assert remaining_trials(Study(storage, StudyParams(study_name="s", n_trials=1))) == 0
+    assert remaining_trials(Study(storage, StudyParams(study_name="other", n_trials=4))) == 4
+    fresh = tmp_path / "new" / "f.db"
+    assert remaining_trials(Study(f"sqlite:///{fresh}", StudyParams(n_trials=4))) == 4
+    assert not fresh.parent.exists()  # counting writes nothing
+
+
+def parsed(lines):
+    from hydra.core.override_parser.overrides_parser import OverridesParser
+
+    return OverridesParser.create().parse_overrides(lines)
+
+
+def test_search_space_maps_hydra_sweeps_to_optuna():
+    optuna = pytest.importorskip("optuna")
+    d = optuna.distributions
+    searched, fixed = search_space(parsed([
+        "a=interval(0.5, 4.0)", "b=int(interval(5, 100))", "c=tag(log, interval(0.01, 1.0))",
+        "e=range(5, 50, 5)", "f=choice(x, 'y z', 3)", "g=7", "a=interval(1.0, 2.0)",
+        "h=range(0.5, 2.0, 0.5)"]))
+    assert fixed == {"g": "g=7"}
+    assert searched["a"].distribution == d.FloatDistribution(1.0, 2.0)
+    assert searched["b"].distribution == d.IntDistribution(5, 100)
+    assert searched["c"].distribution == d.FloatDistribution(0.01, 1.0, log=True)
+    # Hydra's range excludes its stop: 5, 10, ..., 45
+    assert searched["e"].distribution == d.IntDistribution(5, 45, step=5)
+    assert searched["f"].distribution == d.CategoricalDistribution(("x", "y z", 3))
+    # an override Hydra parses back to the chosen value
+    assert [o.value() for o in parsed([searched["f"].override("f", v) for v in ("x", "y z", 3)])
+            ] == ["x", "y z", 3]
+    assert searched["h"].distribution == d.CategoricalDistribution((0.5, 1.0, 1.5))
+    assert searched["b"].override("b", 17) == "b=17"
+    assert searched["a"].override("a", 1.25) == "a=1.25"
+    with pytest.raises(ConfigError) as err:
+        search_space(parsed(["a=interval(2.0, 1.0)"]))
+    assert err.value.key == "a"
+    with pytest.raises(ConfigError) as err:
+        search_space(parsed(["a=1"]))
+    assert err.value.key == "hydra.sweeper.params"
+
+
+def test_run_study_tells_values_resumes_and_stores_failures(tmp_path):
+    """run_study against a launch that computes the value of its overrides (a known
+    function): each session runs only the trials missing, never asks twice for a point, and
+    a failed trial is stored as FAIL and stops the session."""
+    optuna = pytest.importorskip("optuna")
+    from hydra.core.utils import JobReturn, JobStatus
+
+    swept = parsed(["x=interval(-2.0, 2.0)", "k=choice(1, 2)", "runs=4"])
+    launched = []
+
+    def launch(overrides, job):
+        launched.append((job, overrides))
+        kv = dict(o.split("=", 1) for o in overrides)
+        ret = JobReturn(status=JobStatus.COMPLETED)
+        ret.return_value = (float(kv["x"]) - 1.0) ** 2 + int(kv["k"])
+        return ret
+
+    def study(n):
+        return Study(f"sqlite:///{tmp_path / 'optuna.db'}",
+                     StudyParams(study_name="q", n_trials=n, seed=3, n_startup_trials=2))
+
+    run_study(study(3), swept, launch, tmp_path)
+    assert [j for j, _ in launched] == [0, 1, 2]
+    assert all(o[-1] == "runs=4" and len(o) == 3 for _, o in launched)
+    run_study(study(3), swept, launch, tmp_path)  # complete: nothing launched
+    run_study(study(5), swept, launch, tmp_path)
+    assert [j for j, _ in launched] == [0, 1, 2, 3, 4]
+    points = [tuple(o[:2]) for _, o in launched]
+    assert len(set(points)) == 5
+    stored = optuna.load_study(study_name="q", storage=study(5).storage)
+    for t, (_, o) in zip(stored.trials, launched):
+        kv = dict(s.split("=", 1) for s in o)
+        assert t.state.name == "COMPLETE" and t.params == {"x": float(kv["x"]), "k": int(kv["k"])}
+        assert t.value == (float(kv["x"]) - 1.0) ** 2 + int(kv["k"])
+    best = min(stored.trials, key=lambda t: t.value)
+    results = (tmp_path / "optimization_results.yaml").read_text()
+    assert f"best_value: {best.value!r}" in results
+
+    def failing(overrides, job):
+        ret = JobReturn(status=JobStatus.FAILED)
+        ret.return_value = ValueError("no avg_objective")
+        return ret
+
+    with pytest.raises(ValueError, match="no avg_objective"):
+        run_study(study(7), swept, failing, tmp_path)
+    stored = optuna.load_study(study_name="q", storage=study(7).storage)
+    assert [t.state.name for t in stored.trials] == ["COMPLETE"] * 5 + ["FAIL"]
+    assert remaining_trials(study(7)) == 2
 
 
 def test_edge_cells_cover_every_range_end():
@@ -126,7 +211,9 @@ def test_edge_cells_cover_every_range_end():
 def test_precheck_of_the_optuna_experiment():
     cells = P.precheck_cells(["-m", "experiment=rig_optuna"])
     assert len(cells) == 6 and all(c.directory is None for c in cells)
-    assert cells[0].study == Study("sqlite:///results/rig_optuna/optuna.db", "rig_optuna", 12, 0)
+    assert cells[0].study == Study("sqlite:///results/rig_optuna/optuna.db", StudyParams(
+        study_name="rig_optuna", direction="minimize", n_trials=12, sampler="tpe", seed=0,
+        n_startup_trials=6))
     steps = sorted({c.config["planner"]["step"] for c in cells})
     assert steps == [0.5, 4.0]
     assert {c.config["planner"]["r_near"] for c in cells} == {10.0}
@@ -137,11 +224,18 @@ def test_precheck_of_the_optuna_experiment():
     # (on the command line, a range replaces the experiment's over the same key)
     ("planner.step=interval(0.001, 1.0)", "planner.step"),
     ("planner.around_vehicle=interval(-1.0, 1.0)", "planner.around_vehicle"),
-    # code named by a config
-    ("hydra.sweeper.custom_search_space=os.system", "hydra.sweeper.custom_search_space"),
-    ("hydra.sweeper.sampler._target_=os.system", "hydra.sweeper.sampler._target_"),
-    # no storage: the study would not resume
-    ("hydra.sweeper.storage=null", "hydra.sweeper.storage"),
+    ("planner.step=interval(4.0, 0.5)", "planner.step"),
+    ("planner.replan_every=range(5, 5)", "planner.replan_every"),
+    # the study's settings (pipeline.tune.StudyParams)
+    ("hydra.sweeper.n_trials=0", "hydra.sweeper.n_trials"),
+    ("hydra.sweeper.sampler=cmaes", "hydra.sweeper.sampler"),
+    ("hydra.sweeper.direction=up", "hydra.sweeper.direction"),
+    ("hydra.sweeper.seed=-1", "hydra.sweeper.seed"),
+    # code named by a config: no such key (the sampler is chosen by name)
+    ("+hydra.sweeper.custom_search_space=os.system", "hydra.sweeper.custom_search_space"),
+    ("hydra.sweeper.sampler._target_=os.system", "hydra.sweeper.sampler"),
+    # the study lives in <out>/optuna.db: no other storage
+    ("hydra.sweeper.storage=sqlite:///elsewhere.db", "hydra.sweeper.storage"),
 ])
 def test_precheck_refuses(override, key):
     with pytest.raises(ConfigError) as err:
