@@ -85,7 +85,9 @@ def optuna_trials(root: Path) -> list[dict]:
     """The completed trials of the study stored in ``root/optuna.db``, best first."""
     import optuna
 
-    storage = f"sqlite:///{root / 'optuna.db'}"
+    from pipeline.tune import storage_url
+
+    storage = storage_url(root)
     (summary,) = optuna.get_all_study_summaries(storage)
     study = optuna.load_study(study_name=summary.study_name, storage=storage)
     done = [t for t in study.trials if t.state == optuna.trial.TrialState.COMPLETE]

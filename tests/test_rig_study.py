@@ -192,6 +192,12 @@ def test_run_study_tells_values_resumes_and_stores_failures(tmp_path):
     assert [t.state.name for t in stored.trials] == ["COMPLETE"] * 5 + ["FAIL"]
     assert remaining_trials(study(7)) == 2
 
+    # the stored study keeps its direction
+    other = Study(study(7).storage, StudyParams(study_name="q", n_trials=7, direction="maximize"))
+    with pytest.raises(ValueError, match="is to minimize"):
+        run_study(other, swept, launch, tmp_path)
+    assert len(launched) == 5
+
 
 def test_edge_cells_cover_every_range_end():
     from hydra.core.override_parser.overrides_parser import OverridesParser
