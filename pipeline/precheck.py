@@ -22,7 +22,7 @@ from omegaconf import errors as oc_errors
 
 from pipeline.schema import (CHOSEN_BY_NAME, ConfigError, conf_dir, from_omegaconf,
                              register_configs, resolve)
-from pipeline.tune import Study, allowed_target, edge_cells, is_optuna, study_of
+from pipeline.tune import Study, edge_cells, is_optuna, search_space, study_of
 
 
 #: The only code-naming keys allowed in the ``hydra`` node: Hydra itself only instantiates
@@ -42,8 +42,7 @@ def _hydra_code_key(hydra_node: Any) -> Optional[str]:
         if isinstance(node, (DictConfig, Mapping)):
             for k in list(node.keys()):
                 sub = f"{path}.{k}"
-                if str(k) in ("_target_", "()") and sub not in _HYDRA_PLUGIN_TARGETS \
-                        and not allowed_target(sub, node[k]):
+                if str(k) in ("_target_", "()") and sub not in _HYDRA_PLUGIN_TARGETS:
                     return sub
                 try:
                     child = node._get_node(k) if isinstance(node, DictConfig) else node[k]
@@ -178,6 +177,15 @@ class _Composer:
     def compose(self, config_name: str, overrides: list[str], run_mode, **kw) -> DictConfig:
         return self.hydra.compose_config(config_name=config_name, overrides=list(overrides),
                                          run_mode=run_mode, with_log_configuration=False, **kw)
+
+
+def _check_search_space(swept) -> None:
+    """The study's search space as the sweeper will build it (:func:`search_space`)."""
+    try:
+        search_space(swept)
+    except ImportError:
+        raise ConfigError("hydra.sweeper", "optuna_study needs the tune extra (pip install "
+                          "'aoa-ipp[tune]', or -e '.[tune]' in a checkout)") from None
 
 
 @dataclass(frozen=True)
@@ -343,6 +351,8 @@ def precheck_cells(argv: list[str], *, whole_sweeps: bool = False) -> list[Check
                 swept = OverridesParser.create(config_loader=composer.hydra.config_loader) \
                     .parse_overrides(lines)
                 study = study_of(base.hydra) if is_optuna(base.hydra) else None
+                if study is not None:
+                    _check_search_space(swept)
                 batches = (edge_cells(swept) if study is not None
                            else BasicSweeper.split_arguments(swept, None)[0])
             except HydraException as exc:
