@@ -11,6 +11,8 @@ reported with each median.
     python bench/bench.py --skip-sweep    # decision timings only (a few minutes)
     python bench/bench.py --speed-runs 0  # without the old-vs-new sweep CPU comparison
                                           # (bench/sweep_speed.py, runs 0-49 of every cell)
+    python bench/bench.py --only engine   # only the look-ahead engine against its slow path
+                                          # (bench/engine.py), merged into the existing bench.json
     python bench/bench.py --only deep     # only the deep planners (tree, cem), merged into
                                           # the existing bench.json
     python bench/bench.py --only replications  # batched throughput, the sweep, and what they
@@ -374,7 +376,7 @@ def main(argv=None):
     ap.add_argument("--replications", "--reps", dest="reps", type=int, default=1,
                     help="with --only replications: measure the sweep with this many replications "
                          "(10: `make sweep REPLICATIONS=10` itself) instead of projecting from one")
-    ap.add_argument("--only", choices=("deep", "replications"), default=None,
+    ap.add_argument("--only", choices=("deep", "replications", "engine"), default=None,
                     help="run only this section and merge it into the existing bench.json")
     args = ap.parse_args(argv)
     args.out.mkdir(parents=True, exist_ok=True)
@@ -383,6 +385,16 @@ def main(argv=None):
     result = {"machine": {"platform": platform.platform(), "python": platform.python_version(),
                           "cpus": os.cpu_count(), "numpy": np.__version__, "numba": numba.__version__},
               "started": time.strftime("%Y-%m-%dT%H:%M:%S%z")}
+    if args.only == "engine":
+        import engine
+
+        path = args.out / "bench.json"
+        result = json.loads(path.read_text()) if path.is_file() else result
+        print("bench: the look-ahead engine against its slow path (LSLA l=4, m=7, 50 vehicles)", flush=True)
+        result["engine"] = engine.measure()
+        path.write_text(json.dumps(result, indent=2))
+        print(f"bench: wrote {path} (section engine)")
+        return
     print("bench: preparing mid-run beliefs (scenario 1, LSLA 3x3, 250 s, 100 runs)", flush=True)
     beliefs = realistic_beliefs(100)
     if args.only == "deep":
@@ -412,6 +424,10 @@ def main(argv=None):
     result["filterpy_comparison"] = bench_filterpy(beliefs)
     print("bench: batched throughput (100 runs deciding together)", flush=True)
     result["batched"] = bench_batched(beliefs)
+    import engine
+
+    print("bench: the look-ahead engine against its slow path (LSLA l=4, m=7, 50 vehicles)", flush=True)
+    result["engine"] = engine.measure()
     print("bench: RIG replan time vs samples", flush=True)
     result["rig"] = bench_rig(beliefs)
     stamp(result, "lsla_latency", "filterpy_comparison", "batched", "rig")
