@@ -30,7 +30,7 @@ from aoa_ipp.trajectory import STEP_FIELDS, StepField
 from pipeline import log_wire
 from pipeline.log_format import (FORMAT, MAGIC, METADATA_NAME, STEP_MESSAGE, STEP_TOPIC,
                                  TIMING_FIELDS, Step)
-from pipeline.log_salvage import describe, scan_file
+from pipeline.log_salvage import ChannelPayloads, describe, scan_file
 
 
 class LogError(ValueError):
@@ -172,7 +172,7 @@ def read_run(path, fields: Iterable[StepField] = STEP_FIELDS) -> RunLog:
     written = _int(meta.get("n_steps"))
     expected = _expected_steps(config)
     arrays, n, step_problems = _decode_steps(
-        cls, [p for cid, p in scan.payloads if cid == step_channel.id], tuple(fields))
+        cls, scan.channel_payloads(step_channel.id), tuple(fields))
     problems = scan.problems + step_problems
     if scan.complete and not problems and scan.statistics is not None:
         count = scan.statistics.channel_message_counts.get(step_channel.id)
@@ -287,7 +287,8 @@ def _decode_steps_compiled(cls, payloads: list, fields: tuple[StepField, ...]
             table.repeated[rows[f.name]] == f.scalar
             or table.dtypes[rows[f.name]] != np.dtype(f.dtype) for f in logged):
         return None
-    buf, starts = log_wire.concatenate(payloads)
+    buf, starts = (payloads.concatenated() if isinstance(payloads, ChannelPayloads)
+                   else log_wire.concatenate(payloads))
     first = log_wire.decode(table, buf, starts[:2], np.full(len(table.names), -1))
     if first is None:
         return None
