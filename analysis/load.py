@@ -224,6 +224,7 @@ def load_cell(path, fields: Iterable[StepField] = STEP_FIELDS) -> Cell:
 
     complete = []
     seen: dict[int, str] = {}
+    hashes: dict = {}  # config text of a run's metadata -> its config_hash
     for log in logs:
         name = Path(log.path).name
         n_steps = int(log.n_steps)
@@ -235,8 +236,12 @@ def load_cell(path, fields: Iterable[StepField] = STEP_FIELDS) -> Cell:
         if log.damage:
             pass
         elif cell_hash and hash_of is not None and log.config:
+            # the runs of a cell carry the same config text: hash each distinct text once
+            text = log.metadata.get("config")
             try:
-                if hash_of(log.config) != cell_hash:
+                if text not in hashes:
+                    hashes[text] = hash_of(log.config)
+                if hashes[text] != cell_hash:
                     foreign = "its config hash differs from cell.json's"
             except Exception:  # noqa: BLE001 - fall back to comparing the science sections
                 hash_of = None

@@ -33,7 +33,7 @@ from functools import cached_property
 from typing import Any
 
 import numpy as np
-from scipy import stats
+from scipy import special
 
 from aoa_ipp.angles import wrap
 from aoa_ipp.bounds import pcrlb
@@ -133,6 +133,35 @@ def pcrlb_det(truth, omega, beacons, heard, P0, model, include_range_term=True,
     return dets if per_run else dets.mean(axis=0)
 
 
+# --------------------------------------------------------------------------- quantiles
+def chi2_ppf(q, df):
+    """``scipy.stats.chi2.ppf(q, df)`` (loc 0, scale 1), value for value: ``2
+    gammaincinv(df / 2, q)`` for 0 < q < 1, 0 at q = 0, inf at q = 1, NaN elsewhere and
+    where ``df`` is not > 0. The same ``scipy.special`` call as scipy.stats, without
+    importing scipy.stats (about a second of CPU per process); tests/test_metrics.py
+    compares the two bit for bit."""
+    q, df = np.broadcast_arrays(np.asarray(q, dtype=float), np.asarray(df))
+    ok = df > 0
+    out = np.full(q.shape, np.nan)
+    inner = ok & (0 < q) & (q < 1)
+    out[inner] = 2 * special.gammaincinv(df[inner] / 2, q[inner])
+    out[ok & (q == 0)] = 0.0
+    out[ok & (q == 1)] = np.inf
+    return out[()] if out.ndim == 0 else out
+
+
+def norm_ppf(q):
+    """``scipy.stats.norm.ppf(q)`` (loc 0, scale 1), value for value: ``ndtri(q)``, the
+    call scipy.stats makes (see :func:`chi2_ppf`)."""
+    q = np.asarray(q, dtype=float)
+    out = np.full(q.shape, np.nan)
+    inner = (0 < q) & (q < 1)
+    out[inner] = special.ndtri(q[inner])
+    out[q == 0] = -np.inf
+    out[q == 1] = np.inf
+    return out[()] if out.ndim == 0 else out
+
+
 # --------------------------------------------------------------------------- NEES
 def nees(e, covariance):
     """Normalized estimation error squared ``e^T P^-1 e`` per run and step: (..., 3), (..., 3, 3) -> (...).
@@ -165,7 +194,7 @@ def nees_band(n_runs: int, dof: int = 3, level: float = 0.95):
     ``N * mean ~ chi2(dof * N)``, so the band is ``chi2.ppf([a/2, 1 - a/2], dof N) / N``.
     """
     alpha = 1.0 - level
-    lo, hi = stats.chi2.ppf([alpha / 2, 1 - alpha / 2], dof * n_runs) / n_runs
+    lo, hi = chi2_ppf([alpha / 2, 1 - alpha / 2], dof * n_runs) / n_runs
     return float(lo), float(hi)
 
 
@@ -241,8 +270,11 @@ def decision_time_ms(decision_time_s):
 
 
 # --------------------------------------------------------------------------- bootstrap
-def _objective_from_counts(e, counts_rows):
-    """``A_k`` of weighted resamples of the runs: (N, K+1, 3) and (R, N) counts -> (R, K+1).
+def _objective_from_counts(e, counts_rows, steps=None):
+    """``A_k`` of weighted resamples of the runs: (N, K+1, 3) and (R, N) counts -> (R, K+1);
+    with ``steps`` (a (K+1,) boolean mask) only those steps' columns, the same values (the
+    sums over runs are taken for every step as without it; only the determinants of the
+    other steps are not computed).
 
     Resample r takes run n ``counts[r, n]`` times (``sum_n counts[r, n] = N_r``). With errors
     centred by their full-sample mean (the covariance is shift invariant, and the centring
@@ -260,14 +292,18 @@ def _objective_from_counts(e, counts_rows):
         size = counts.sum(axis=1)[:, None, None]
         m = (counts @ first).reshape(b, K1, 3) / size
         s2 = (counts @ second).reshape(b, K1, 3, 3)
+        if steps is not None:
+            m, s2 = m[:, steps], s2[:, steps]
         S = (s2 - size[..., None] * m[..., :, None] * m[..., None, :]) / (size[..., None] - 1)
         out.append(det3x3(S))
-    return np.concatenate(out) if out else np.empty((0, K1))
+    width = K1 if steps is None else int(np.count_nonzero(steps))
+    return np.concatenate(out) if out else np.empty((0, width))
 
 
 def bootstrap_objective(e, n_boot: int = DEFAULT_BOOTSTRAP, seed: int = DEFAULT_SEED,
-                        chunk: int = 250):
-    """Bootstrap replicates of ``A_k`` resampling runs with replacement: (N, K+1, 3) -> (n_boot, K+1).
+                        chunk: int = 250, steps=None):
+    """Bootstrap replicates of ``A_k`` resampling runs with replacement: (N, K+1, 3) -> (n_boot, K+1),
+    or (n_boot, steps.sum()) with a boolean mask ``steps``: the same values of those steps.
 
     Resample b draws N run indices with replacement (``numpy.random.default_rng(seed)``),
     so results are repeatable; vectorized through the resample counts.
@@ -283,7 +319,7 @@ def bootstrap_objective(e, n_boot: int = DEFAULT_BOOTSTRAP, seed: int = DEFAULT_
             np.add.at(counts, (np.arange(b)[:, None], idx), 1.0)
             yield counts
 
-    return _objective_from_counts(e, chunks())
+    return _objective_from_counts(e, chunks(), steps)
 
 
 def jackknife_settling_interval(e, t, window_s: float, band: float = DEFAULT_BAND,
@@ -321,9 +357,7 @@ def jackknife_settling_interval(e, t, window_s: float, band: float = DEFAULT_BAN
         return float("nan"), float("nan"), d, unsettled
     r = reps[np.isfinite(reps)]
     var = (n - d) / (d * r.size) * np.sum((r - r.mean()) ** 2)
-    from scipy.stats import norm
-
-    half = float(norm.ppf(0.5 + level / 2) * np.sqrt(var))
+    half = float(norm_ppf(0.5 + level / 2) * np.sqrt(var))
     return max(est - half, 0.0), min(est + half, float(t[-1] - t[0])), d, unsettled
 
 
@@ -380,8 +414,9 @@ def bootstrap(e, t, window_s: float, band: float = DEFAULT_BAND,
     the settling time the delete-d jackknife interval (:func:`jackknife_settling_interval`:
     a bootstrap resample's ``A_k`` is noisier than the sample's and settles late).
     """
-    reps = bootstrap_objective(e, n_boot=n_boot, seed=seed)
-    avg = window_mean(reps, t, window_s)
+    # only the final window's determinants: the replicates enter through their window mean
+    window = final_window(t, window_s)
+    avg = bootstrap_objective(e, n_boot=n_boot, seed=seed, steps=window).mean(axis=-1)
     est = window_mean(actual_objective(e), t, window_s)
     lo, hi, d, unsettled = jackknife_settling_interval(e, t, window_s, band, seed=seed, level=level,
                                                    definition=definition)
@@ -717,14 +752,14 @@ def _nis_band(c: CellData) -> list[float]:
     consistent filter are independent, so sum NIS ~ chi2(sum dof)."""
     _, dof = _nis(c)
     total = dof.sum()
-    return [float(stats.chi2.ppf(0.025, total) / total),
-            float(stats.chi2.ppf(0.975, total) / total)]
+    return [float(chi2_ppf(0.025, total) / total),
+            float(chi2_ppf(0.975, total) / total)]
 
 
 def _nis_outside_99(c: CellData) -> float:
     """Share of measured steps whose NIS exceeds its chi-square 99 % point (0.01 expected)."""
     nis, dof = _nis(c)
-    return float(np.mean(nis > stats.chi2.ppf(0.99, dof)))
+    return float(np.mean(nis > chi2_ppf(0.99, dof)))
 
 
 # --------------------------------------------------------------------------- the table

@@ -19,7 +19,6 @@ import json
 import math
 
 import numpy as np
-from scipy import stats
 
 from .load import SCIENCE_KEYS
 from .metrics import METRICS, metrics_in
@@ -39,6 +38,8 @@ def median_interval(values, level: float = 0.95) -> tuple[float, float, float]:
     n = x.size
     if n < 2:
         return float("nan"), float("nan"), float("nan")
+    from scipy import stats  # here: importing scipy.stats costs about a second of CPU
+
     j = np.arange(1, n // 2 + 1)
     coverage = 1.0 - 2.0 * stats.binom.cdf(j - 1, n, 0.5)
     ok = np.flatnonzero(coverage >= level - 1e-12)

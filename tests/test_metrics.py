@@ -376,3 +376,80 @@ def test_nis_metrics_missing_for_logs_without_the_field_and_rmse_closed_form():
     assert M.METRICS["position_rmse_km"].compute(c) == pytest.approx(np.sqrt(0.18))
     assert M.METRICS["heading_rmse_rad"].compute(c) == pytest.approx(0.3)
     assert M.METRICS["nees_mean_final_window"].compute(c) == pytest.approx(0.27)
+
+
+# ------------------------------------------------------------ quantiles without scipy.stats
+
+QS = [0.0, 5e-324, 1e-300, 1e-10, 0.005, 0.025, 0.5, 0.975, 0.99, 1 - 1e-16, 1.0,
+      -0.1, 1.1, np.nan, np.inf]
+
+
+@pytest.mark.parametrize("df", [1, 2, 3, 3.5, 7.0, 300, 1503, 301_503, 3e7, 0, -1, 0.5,
+                                np.nan, np.inf])
+def test_chi2_ppf_is_scipy_stats_value_for_value(df):
+    """metrics.chi2_ppf (scipy.special, no scipy.stats import) against scipy.stats.chi2.ppf,
+    bit for bit, over tail, central and edge quantiles and degrees of freedom, as scalars,
+    arrays and broadcast arrays."""
+    want = stats.chi2.ppf(QS, df)
+    got = M.chi2_ppf(QS, df)
+    assert got.dtype == want.dtype and got.shape == want.shape
+    assert got.tobytes() == want.tobytes()
+    for q in QS:
+        g, w = M.chi2_ppf(q, df), stats.chi2.ppf(q, df)
+        assert np.ndim(g) == np.ndim(w) == 0
+        assert np.float64(g).tobytes() == np.float64(w).tobytes(), q
+    dfs = np.array([1.0, 3.0, df, 17.0])
+    grid = np.array(QS)[:, None]
+    assert M.chi2_ppf(grid, dfs).tobytes() == stats.chi2.ppf(grid, dfs).tobytes()
+
+
+def test_chi2_ppf_at_the_callers_arguments():
+    """The bands of metrics.json: nees_band over many run counts and the NIS sums."""
+    for n in (1, 2, 3, 4, 10, 50, 99, 100, 101, 1000, 10_000):
+        a = 0.05
+        want = stats.chi2.ppf([a / 2, 1 - a / 2], 3 * n) / n
+        assert (M.chi2_ppf([a / 2, 1 - a / 2], 3 * n) / n).tobytes() == want.tobytes()
+    rng = np.random.default_rng(5)
+    dof = rng.integers(1, 4, size=5000).astype(float)
+    assert M.chi2_ppf(0.99, dof).tobytes() == stats.chi2.ppf(0.99, dof).tobytes()
+    total = dof.sum()
+    for q in (0.025, 0.975):
+        assert float(M.chi2_ppf(q, total) / total) == float(stats.chi2.ppf(q, total) / total)
+
+
+def test_norm_ppf_is_scipy_stats_value_for_value():
+    want = stats.norm.ppf(QS)
+    assert M.norm_ppf(QS).tobytes() == want.tobytes()
+    for q in QS + [0.5 + 0.95 / 2, 0.5 + 0.9 / 2, 0.5 + 0.99 / 2]:
+        assert np.float64(M.norm_ppf(q)).tobytes() == np.float64(stats.norm.ppf(q)).tobytes()
+
+
+def test_analysis_does_not_import_scipy_stats():
+    """What the quantiles are for: analysing a cell imports no scipy.stats (a second of CPU
+    per process). Checked in a fresh interpreter."""
+    import subprocess
+    import sys
+
+    code = ("import sys, analysis.cli, analysis.load, analysis.metrics; "
+            "print('scipy.stats' in sys.modules)")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         check=True).stdout.strip()
+    assert out == "False"
+
+
+def test_bootstrap_replicates_of_some_steps_are_those_of_all_steps():
+    """bootstrap_objective(..., steps=mask) is the full replicates' mask columns, bit for
+    bit, and bootstrap()'s interval is the one of the full replicates' window means."""
+    rng = np.random.default_rng(6)
+    e = rng.normal(size=(40, 30, 3)) * [0.1, 0.2, 0.01]
+    t = np.arange(30.0)
+    full = M.bootstrap_objective(e, n_boot=300, seed=3, chunk=70)
+    for mask in (M.final_window(t, 12.0), t % 3 == 0, np.zeros(30, bool), np.ones(30, bool)):
+        part = M.bootstrap_objective(e, n_boot=300, seed=3, chunk=70, steps=mask)
+        assert part.shape == (300, mask.sum())
+        assert part.tobytes() == np.ascontiguousarray(full[:, mask]).tobytes()
+    res = M.bootstrap(e, t, 12.0, n_boot=300, seed=3)
+    est = M.window_mean(M.actual_objective(e), t, 12.0)
+    want = M.log_basic_interval(M.window_mean(M.bootstrap_objective(e, n_boot=300, seed=3),
+                                              t, 12.0), est)
+    assert res.avg_objective_ci == want
