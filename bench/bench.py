@@ -16,6 +16,10 @@ reported with each median.
     python bench/bench.py --only replications  # batched throughput, the sweep, and what they
                                           # imply for `make sweep REPS=10` (issue 11), merged
     python bench/bench.py --only replications --reps 10  # the same, measuring REPS=10 itself
+    python bench/bench.py --only analysis  # read_run per file (compiled vs Python record
+                                          # scan) and aoa-analyze CPU s of a 100-run cell
+                                          # (old vs new code, with and without figures), merged
+    python bench/bench.py --only analysis --analysis-cell results/try  # on an existing cell
 """
 from __future__ import annotations
 
@@ -352,6 +356,38 @@ def sweep_and_projection(result: dict, runs: int, workdir: Path | None, reps: in
     result["replications"] = replications_projection(result["batched"], result[key])
 
 
+def bench_analysis(cell: Path | None, workdir: Path | None, repeats: int = 5) -> dict:
+    """Reading and analysing one 100-run cell (scenario 1, LSLA at its defaults, made with
+    the real ``aoa-run`` unless ``cell`` is given): ``read_run`` ms per file with the
+    compiled and the Python record scan (bench/read_speed.py) and the CPU s of
+    ``aoa-analyze CELL --jobs 1`` by the old code and this tree's, with and without figures
+    (bench/analysis_speed.py), each side by side in one run."""
+    import analysis_speed
+    import read_speed
+
+    where = None
+    if cell is None:
+        where = workdir or Path(tempfile.mkdtemp(prefix="aoa-bench-analysis-"))
+        cell = where / "s1_lsla_100"
+        print(f"  making the cell {cell} (aoa-run scenario=s1 planner=lsla runs=100)", flush=True)
+        run_measured([str(Path(sys.executable).parent / "aoa-run"), "scenario=s1", "planner=lsla",
+                      "runs=100", f"out={cell}", "runner.progress=log"],
+                     dict(os.environ, RERUN_ANALYTICS="0"))
+    try:
+        reading = read_speed.measure(cell, repeats)
+        ms = reading["ms_per_file"]
+        print(f"  read_run: {ms['read']['median']:.2f} ms per file ({ms['read']['min']:.2f}-"
+              f"{ms['read']['max']:.2f}), with the Python scan {ms['read, python scan']['median']:.2f} "
+              f"(x{reading['speedup']['read']:.2f}); scan_file alone x{reading['speedup']['scan']:.2f}",
+              flush=True)
+        analysis = analysis_speed.measure(cell, analysis_speed.BASELINE, repeats)
+        analysis_speed.print_result(analysis)
+    finally:
+        if where is not None and workdir is None:
+            shutil.rmtree(where, ignore_errors=True)
+    return {"reading": reading, "analysis": analysis}
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--out", type=Path, default=ROOT / "bench" / "results")
@@ -363,8 +399,12 @@ def main(argv=None):
     ap.add_argument("--reps", type=int, default=1,
                     help="with --only replications: measure the sweep with this many replications "
                          "(10: `make sweep REPS=10` itself, ~50 min on 2 cores) instead of projecting from one")
-    ap.add_argument("--only", choices=("deep", "replications"), default=None,
+    ap.add_argument("--only", choices=("deep", "replications", "analysis"), default=None,
                     help="run only this section and merge it into the existing bench.json")
+    ap.add_argument("--analysis-cell", type=Path, default=None,
+                    help="the 100-run cell the analysis section reads (default: made afresh)")
+    ap.add_argument("--analysis-repeats", type=int, default=5,
+                    help="repeats of the analysis section's measurements")
     args = ap.parse_args(argv)
     args.out.mkdir(parents=True, exist_ok=True)
     import numba
@@ -372,6 +412,15 @@ def main(argv=None):
     result = {"machine": {"platform": platform.platform(), "python": platform.python_version(),
                           "cpus": os.cpu_count(), "numpy": np.__version__, "numba": numba.__version__},
               "started": time.strftime("%Y-%m-%dT%H:%M:%S%z")}
+    if args.only == "analysis":
+        path = args.out / "bench.json"
+        result = json.loads(path.read_text()) if path.is_file() else result
+        print("bench: reading and analysing a 100-run cell, old and new side by side", flush=True)
+        result["analysis_speed"] = bench_analysis(args.analysis_cell, args.workdir,
+                                                  args.analysis_repeats)
+        path.write_text(json.dumps(result, indent=2))
+        print(f"bench: wrote {path} (section analysis_speed)")
+        return
     print("bench: preparing mid-run beliefs (scenario 1, LSLA 3x3, 250 s, 100 runs)", flush=True)
     beliefs = realistic_beliefs(100)
     if args.only == "deep":
@@ -409,6 +458,9 @@ def main(argv=None):
 
         print(f"bench: sweep CPU per run, old ({sweep_speed.BASELINE}) and new side by side", flush=True)
         result["sweep_speed"] = sweep_speed.measure(args.speed_runs, 1, sweep_speed.BASELINE)
+    print("bench: reading and analysing a 100-run cell, old and new side by side", flush=True)
+    result["analysis_speed"] = bench_analysis(args.analysis_cell, args.workdir,
+                                              args.analysis_repeats)
     result["finished"] = time.strftime("%Y-%m-%dT%H:%M:%S%z")
     path = args.out / "bench.json"
     path.write_text(json.dumps(result, indent=2))

@@ -78,6 +78,20 @@ def markdown(result: dict) -> str:
                      f"{r['nodes_per_decision']:.0f} node evaluations) | <= 20 ms | "
                      f"{_ms(r['median_s'])}, {_ms(r['p95_s'])} | "
                      f"{'met' if r['p95_s'] <= 20e-3 else 'missed'} |")
+    an = result.get("analysis_speed")
+    if an:
+        rd, a = an["reading"], an["analysis"]
+        ms = rd["ms_per_file"]
+        lines.append(f"| `read_run` per file of a 100-run cell (median, min-max; Python record scan "
+                     f"{ms['read, python scan']['median']:.2f} ms, x{rd['speedup']['read']:.2f}) | - | "
+                     f"{ms['read']['median']:.2f} ms ({ms['read']['min']:.2f}-{ms['read']['max']:.2f}) | - |")
+        for kind in ("no figures", "figures"):
+            new, old = a["cpu_s"][f"new, {kind}"], a["cpu_s"][f"old, {kind}"]
+            lines.append(f"| `aoa-analyze` CPU of a {a['runs']}-run cell, {kind} (median, min-max; "
+                         f"old {a['baseline']} {old['median_s']:.2f} s, x{a['speedup'][kind]:.2f}; "
+                         f"outputs identical: {a['outputs_identical']}) | <= 1 s | "
+                         f"{new['median_s']:.2f} s ({new['min_s']:.2f}-{new['max_s']:.2f}) | "
+                         f"{'met' if new['median_s'] <= 1.0 else 'missed'} |")
     rig = result.get("rig", [])
     if rig:
         lines.append("")

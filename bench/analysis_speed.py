@@ -1,0 +1,135 @@
+"""CPU seconds of ``aoa-analyze CELL --jobs 1`` on one cell, old code against new, side by
+side, with and without figures.
+
+    python bench/analysis_speed.py CELL [--baseline 4ea2c1f] [--repeats 5]
+
+The baseline commit's tree is unpacked (``git archive``) into a temporary directory and put
+first on ``PYTHONPATH`` of its child processes (the same interpreter and packages as the
+new code's). Each measurement is one child process ``python -m analysis.cli COPY --jobs 1
+[--no-figures]`` on its own copy of the cell (run files hard-linked), its CPU time (user +
+system, from the OS's accounting of waited-for children) whole: interpreter start,
+imports, reading, metrics, writing, figures. Old and new alternate, so both see the same
+machine load; medians with the lowest and highest. The outputs of the last round (stdout,
+metrics.json, series.csv, the figures) are compared byte for byte.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import resource
+import shutil
+import statistics
+import subprocess
+import sys
+import tarfile
+import tempfile
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+#: main before the compiled record scan and the analysis speed-ups.
+BASELINE = "4ea2c1f"
+OUTPUTS = ("metrics.json", "series.csv", "objective.png", "trajectory.png", "nees.png")
+
+
+def _unpack(ref: str, into: Path) -> Path:
+    archive = into / "baseline.tar"
+    subprocess.run(["git", "-C", str(ROOT), "archive", "-o", str(archive), ref], check=True)
+    tree = into / "baseline"
+    with tarfile.open(archive) as tar:
+        tar.extractall(tree, filter="data")
+    return tree
+
+
+def _copy_cell(cell: Path, to: Path) -> Path:
+    """The cell's run files hard-linked (copied where links fail) and its cell.json copied."""
+    to.mkdir(parents=True)
+    for f in cell.iterdir():
+        if f.suffix == ".mcap":
+            try:
+                os.link(f, to / f.name)
+            except OSError:
+                shutil.copy2(f, to / f.name)
+        elif f.name == "cell.json":
+            shutil.copy2(f, to / f.name)
+    return to
+
+
+def _analyze(tree: Path, cell: Path, figures: bool) -> tuple[float, str]:
+    """CPU seconds (user + system) of one aoa-analyze child on ``cell``, and its stdout."""
+    env = dict(os.environ, PYTHONPATH=str(tree), RERUN_ANALYTICS="0")
+    cmd = [sys.executable, "-m", "analysis.cli", str(cell), "--jobs", "1"]
+    before = resource.getrusage(resource.RUSAGE_CHILDREN)
+    proc = subprocess.run(cmd + ([] if figures else ["--no-figures"]), env=env, cwd=cell.parent,
+                          capture_output=True, text=True)
+    after = resource.getrusage(resource.RUSAGE_CHILDREN)
+    if proc.returncode != 0:
+        raise SystemExit(f"analysis_speed: {' '.join(cmd)} exited {proc.returncode}:\n"
+                         f"{proc.stderr}")
+    cpu = (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
+    return cpu, proc.stdout.replace(str(cell), "CELL")
+
+
+def measure(cell, baseline: str = BASELINE, repeats: int = 5) -> dict:
+    """CPU seconds of aoa-analyze on ``cell`` by the baseline's code and this tree's,
+    with and without figures (module docstring): medians, lowest, highest, the ratio of
+    the medians, whether every output was byte-identical, the load averages."""
+    cell = Path(cell)
+    runs = sum(1 for f in cell.glob("run_*.mcap"))
+    trees = {}
+    cpu: dict[str, list[float]] = {}
+    identical = True
+    load = list(os.getloadavg())
+    with tempfile.TemporaryDirectory(prefix="aoa-analysis-speed-") as tmp:
+        tmp = Path(tmp)
+        trees = {"old": _unpack(baseline, tmp), "new": ROOT}
+        for repeat in range(repeats + 1):  # round 0 warms up (numba's caches, page cache)
+            outputs = {}
+            for figures in (True, False):
+                for name, tree in trees.items():
+                    key = f"{name}, {'figures' if figures else 'no figures'}"
+                    copy = _copy_cell(cell, tmp / f"r{repeat}" / key.replace(", ", "_").replace(" ", "_") / cell.name)
+                    seconds, stdout = _analyze(tree, copy, figures)
+                    if repeat:
+                        cpu.setdefault(key, []).append(seconds)
+                    outputs[key] = [stdout] + [
+                        (copy / f).read_bytes() if (copy / f).exists() else None
+                        for f in OUTPUTS if figures or f.endswith((".json", ".csv"))]
+            for kind in ("figures", "no figures"):
+                identical &= outputs[f"old, {kind}"] == outputs[f"new, {kind}"]
+            shutil.rmtree(tmp / f"r{repeat}")
+    stats = {key: {"median_s": statistics.median(v), "min_s": min(v), "max_s": max(v),
+                   "values_s": v} for key, v in cpu.items()}
+    return {"cell": cell.name, "runs": runs, "baseline": baseline, "repeats": repeats,
+            "cpu_s": stats,
+            "speedup": {kind: stats[f"old, {kind}"]["median_s"] / stats[f"new, {kind}"]["median_s"]
+                        for kind in ("figures", "no figures")},
+            "outputs_identical": bool(identical), "load_average": load + list(os.getloadavg()),
+            "measured": time.strftime("%Y-%m-%dT%H:%M:%S%z")}
+
+
+def print_result(result: dict) -> None:
+    print(f"  aoa-analyze --jobs 1, {result['runs']}-run cell, {result['repeats']} repeats, "
+          f"CPU s median (min-max):")
+    for key, v in result["cpu_s"].items():
+        print(f"    {key:<20} {v['median_s']:.2f} ({v['min_s']:.2f}-{v['max_s']:.2f})")
+    print(f"    old / new: figures x{result['speedup']['figures']:.2f}, no figures "
+          f"x{result['speedup']['no figures']:.2f}; outputs identical: "
+          f"{result['outputs_identical']}; load {result['load_average'][0]:.2f} before, "
+          f"{result['load_average'][3]:.2f} after")
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("cell", type=Path, help="a cell directory (run_*.mcap, cell.json)")
+    parser.add_argument("--baseline", default=BASELINE)
+    parser.add_argument("--repeats", type=int, default=5)
+    args = parser.parse_args()
+    result = measure(args.cell, args.baseline, args.repeats)
+    print_result(result)
+    print(json.dumps(result, indent=2))
+
+
+if __name__ == "__main__":
+    main()
