@@ -8,7 +8,10 @@ first on ``PYTHONPATH`` of its child processes (the same interpreter and package
 new code's). Each measurement is one child process ``python -m analysis.cli COPY --jobs 1
 [--no-figures]`` on its own copy of the cell (run files hard-linked), its CPU time (user +
 system, from the OS's accounting of waited-for children) whole: interpreter start,
-imports, reading, metrics, writing, figures. Old and new alternate, so both see the same
+imports, reading, metrics, writing, figures. Beside it (``..., warm process``) the CPU time
+of ``analysis.cli.analyze_cell`` on a second copy in a process that has analysed a first
+one: what each further cell costs a worker of a sweep's analysis, without the fixed costs
+of a process (imports, numba's first call, matplotlib's mathtext parser). Old and new alternate, so both see the same
 machine load; medians with the lowest and highest. The outputs of the last round (stdout,
 metrics.json, series.csv, the figures) are compared byte for byte.
 """
@@ -71,6 +74,33 @@ def _analyze(tree: Path, cell: Path, figures: bool) -> tuple[float, str]:
     return cpu, proc.stdout.replace(str(cell), "CELL")
 
 
+#: A child that analyses one copy of the cell (warm-up: imports, numba's caches, matplotlib's
+#: mathtext parser) and prints the CPU seconds of analysing a second copy: the cost of one
+#: more cell in a process that has analysed one, as a worker of a sweep's analysis pays it.
+_WARM = """
+import resource, sys
+from analysis.cli import analyze_cell
+def cpu():
+    r = resource.getrusage(resource.RUSAGE_SELF)
+    return r.ru_utime + r.ru_stime
+figures = sys.argv[3] == "1"
+analyze_cell(sys.argv[1], figures=figures)
+t0 = cpu()
+analyze_cell(sys.argv[2], figures=figures)
+print(cpu() - t0)
+"""
+
+
+def _analyze_warm(tree: Path, first: Path, second: Path, figures: bool) -> float:
+    env = dict(os.environ, PYTHONPATH=str(tree), RERUN_ANALYTICS="0")
+    proc = subprocess.run([sys.executable, "-c", _WARM, str(first), str(second),
+                           "1" if figures else "0"], env=env, cwd=first.parent,
+                          capture_output=True, text=True)
+    if proc.returncode != 0:
+        raise SystemExit(f"analysis_speed: warm analysis exited {proc.returncode}:\n{proc.stderr}")
+    return float(proc.stdout.split()[-1])
+
+
 def measure(cell, baseline: str = BASELINE, repeats: int = 5) -> dict:
     """CPU seconds of aoa-analyze on ``cell`` by the baseline's code and this tree's,
     with and without figures (module docstring): medians, lowest, highest, the ratio of
@@ -93,6 +123,10 @@ def measure(cell, baseline: str = BASELINE, repeats: int = 5) -> dict:
                     seconds, stdout = _analyze(tree, copy, figures)
                     if repeat:
                         cpu.setdefault(key, []).append(seconds)
+                        warm = _analyze_warm(tree, _copy_cell(cell, copy.parent / "warm1" / cell.name),
+                                             _copy_cell(cell, copy.parent / "warm2" / cell.name),
+                                             figures)
+                        cpu.setdefault(f"{key}, warm process", []).append(warm)
                     outputs[key] = [stdout] + [
                         (copy / f).read_bytes() if (copy / f).exists() else None
                         for f in OUTPUTS if figures or f.endswith((".json", ".csv"))]
@@ -104,7 +138,8 @@ def measure(cell, baseline: str = BASELINE, repeats: int = 5) -> dict:
     return {"cell": cell.name, "runs": runs, "baseline": baseline, "repeats": repeats,
             "cpu_s": stats,
             "speedup": {kind: stats[f"old, {kind}"]["median_s"] / stats[f"new, {kind}"]["median_s"]
-                        for kind in ("figures", "no figures")},
+                        for kind in ("figures", "no figures", "figures, warm process",
+                                     "no figures, warm process")},
             "outputs_identical": bool(identical), "load_average": load + list(os.getloadavg()),
             "measured": time.strftime("%Y-%m-%dT%H:%M:%S%z")}
 
@@ -113,9 +148,9 @@ def print_result(result: dict) -> None:
     print(f"  aoa-analyze --jobs 1, {result['runs']}-run cell, {result['repeats']} repeats, "
           f"CPU s median (min-max):")
     for key, v in result["cpu_s"].items():
-        print(f"    {key:<20} {v['median_s']:.2f} ({v['min_s']:.2f}-{v['max_s']:.2f})")
-    print(f"    old / new: figures x{result['speedup']['figures']:.2f}, no figures "
-          f"x{result['speedup']['no figures']:.2f}; outputs identical: "
+        print(f"    {key:<28} {v['median_s']:.2f} ({v['min_s']:.2f}-{v['max_s']:.2f})")
+    print("    old / new: " + ", ".join(f"{kind} x{v:.2f}" for kind, v in result["speedup"].items())
+          + "; outputs identical: "
           f"{result['outputs_identical']}; load {result['load_average'][0]:.2f} before, "
           f"{result['load_average'][3]:.2f} after")
 

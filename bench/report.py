@@ -92,6 +92,12 @@ def markdown(result: dict) -> str:
                          f"outputs identical: {a['outputs_identical']}) | <= 1 s | "
                          f"{new['median_s']:.2f} s ({new['min_s']:.2f}-{new['max_s']:.2f}) | "
                          f"{'met' if new['median_s'] <= 1.0 else 'missed'} |")
+            warm = a["cpu_s"].get(f"new, {kind}, warm process")
+            if warm:
+                old = a["cpu_s"][f"old, {kind}, warm process"]
+                lines.append(f"| the same, one more cell in a process that analysed one (a sweep's "
+                             f"worker; old {old['median_s']:.2f} s, x{a['speedup'][kind + ', warm process']:.2f}) | - | "
+                             f"{warm['median_s']:.2f} s ({warm['min_s']:.2f}-{warm['max_s']:.2f}) | - |")
     rig = result.get("rig", [])
     if rig:
         lines.append("")
