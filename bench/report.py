@@ -77,6 +77,48 @@ def rows(result: dict) -> list[Row]:
                            f"(median, p95; {r['nodes_per_decision']:.0f} node evaluations)",
                            "<= 20 ms", f"{_ms(r['median_s'])}, {_ms(r['p95_s'])}",
                            _verdict(r["p95_s"] <= 20e-3)))
+    eng = result.get("engine")
+    if eng:
+        leaf, roof = eng["leaf_level"], eng["roofline"]
+        ns = leaf["ns_per_node"]
+        out.append(Row("engine", f"look-ahead engine, LSLA l=4, m=7 leaf level, {leaf['vehicles']} "
+                       f"vehicles deciding together, per node (slow path {ns['slow_path']:.0f} ns, "
+                       f"x{leaf['speedup']:.2f}; bit-identical: {leaf['bit_identical']})",
+                       "<= 200 ns", f"{ns['engine']:.0f} ns", _verdict(ns["engine"] <= 200)))
+        if roof.get("floor_ns_per_node"):
+            out.append(Row("engine", f"the same against the floor: {roof['flops_per_node']['total']:.0f} "
+                           f"flops per node at {roof['flops_per_cycle']} flops/cycle and "
+                           f"{roof['clock_ghz']:.2f} GHz = {roof['floor_ns_per_node']:.0f} ns (bench/engine.py)",
+                           "-", f"{roof['ratio_to_floor']:.0f}x the floor", "-"))
+        for r in eng["decisions"]:
+            if r["case"] == "one vehicle":
+                ms = r["ms_per_decision"]
+                out.append(Row("engine", f"LSLA l=4, m=7 decision, one vehicle, engine (slow path "
+                               f"{ms['slow_path']:.2f} ms, x{r['speedup']:.2f}; same decision: "
+                               f"{r['same_decision']})", "<= 0.6 ms", f"{ms['engine']:.2f} ms",
+                               _verdict(ms["engine"] <= 0.6)))
+    an = result.get("analysis_speed")
+    if an:
+        rd, a = an["reading"], an["analysis"]
+        ms = rd["ms_per_file"]
+        out.append(Row("analysis_speed", "`read_run` per file of a 100-run cell (median, min-max; "
+                       f"Python record scan {ms['read, python scan']['median']:.2f} ms, "
+                       f"x{rd['speedup']['read']:.2f})", "-",
+                       f"{ms['read']['median']:.2f} ms ({ms['read']['min']:.2f}-{ms['read']['max']:.2f})", "-"))
+        for kind in ("no figures", "figures"):
+            new, old = a["cpu_s"][f"new, {kind}"], a["cpu_s"][f"old, {kind}"]
+            out.append(Row("analysis_speed", f"`aoa-analyze` CPU of a {a['runs']}-run cell, {kind} "
+                           f"(median, min-max; code of {a['baseline']} {old['median_s']:.2f} s, "
+                           f"x{a['speedup'][kind]:.2f}; outputs identical: {a['outputs_identical']})",
+                           "<= 1 s", f"{new['median_s']:.2f} s ({new['min_s']:.2f}-{new['max_s']:.2f})",
+                           _verdict(new["median_s"] <= 1.0)))
+            warm = a["cpu_s"].get(f"new, {kind}, warm process")
+            if warm:
+                old = a["cpu_s"][f"old, {kind}, warm process"]
+                out.append(Row("analysis_speed", f"the same, one more cell in a process that analysed "
+                               f"one (a sweep's worker; code of {a['baseline']} {old['median_s']:.2f} s, "
+                               f"x{a['speedup'][kind + ', warm process']:.2f})", "-",
+                               f"{warm['median_s']:.2f} s ({warm['min_s']:.2f}-{warm['max_s']:.2f})", "-"))
     for r in result.get("batched", []):
         out.append(Row("batched", f"batched look-ahead, l={r['l']}, m={r['m']}, {r['runs']} runs "
                        "deciding together", "-",
