@@ -5,7 +5,7 @@ Both compute the same bits (tests/test_engine.py): the vectorized engine
 (``lsla_kernel.expand_nodes``, structure of arrays across a block of nodes) and the
 node-by-node kernel (``lsla_kernel.expand_scalar``). On a leaf level of LSLA l = 4, m = 7
 (2401 children per vehicle) for 50 vehicles deciding together, and for whole decisions,
-each timing is the median of interleaved repeats with its 25th-75th percentiles; the load
+and for the deep planners' decisions, each timing is the median of interleaved repeats with its 25th-75th percentiles; the load
 average is recorded with the numbers.
 
 The roofline: :func:`flops_per_node` counts the floating-point operations of one node (a
@@ -145,6 +145,39 @@ def decisions(beliefs, repeats: int = 15) -> list[dict]:
     return rows
 
 
+def deep_decisions(beliefs, n_beliefs: int = 20, repeats: int = 5) -> list[dict]:
+    """``tree`` and ``cem`` at their defaults, one vehicle, on ``n_beliefs`` mid-run beliefs:
+    ms per decision with the engine and with the slow path (the node expansion of the deep
+    planners, ``belief_search.expand_nodes``, swapped for ``expand_scalar``), interleaved."""
+    from aoa_ipp.planners import belief_search
+    from aoa_ipp.registry import planners
+
+    rows = []
+    for name in ("tree", "cem"):
+        spec = planners.get(name)
+        planner = spec.build(spec.params(), None)
+
+        def decide(kernel, i):
+            saved = belief_search.expand_nodes
+            belief_search.expand_nodes = kernel
+            try:
+                state = planner.init_state([np.random.default_rng(i)], MODEL)
+                return planner.decide(state, one(beliefs, i), MODEL, UKF)[0]
+            finally:
+                belief_search.expand_nodes = saved
+
+        same = all(decide(lsla_kernel.expand_nodes, i).cost.tobytes()
+                   == decide(lsla_kernel.expand_scalar, i).cost.tobytes() for i in range(n_beliefs))
+        stats = interleaved({
+            "engine": lambda: [decide(lsla_kernel.expand_nodes, i) for i in range(n_beliefs)],
+            "slow_path": lambda: [decide(lsla_kernel.expand_scalar, i) for i in range(n_beliefs)]},
+            repeats)
+        rows.append({"planner": name, "same_decisions": bool(same),
+                     "ms_per_decision": {k: 1e3 * v["median_s"] / n_beliefs for k, v in stats.items()},
+                     "speedup": stats["slow_path"]["median_s"] / stats["engine"]["median_s"]})
+    return rows
+
+
 def measure(vehicles: int = 50) -> dict:
     beliefs = realistic_beliefs(vehicles)
     leaf = leaf_level(beliefs)
@@ -152,7 +185,7 @@ def measure(vehicles: int = 50) -> dict:
     ghz = clock_ghz()
     floor_ns = flops["total"] / (FLOPS_PER_CYCLE * ghz) if ghz else None
     return {"measured": time.strftime("%Y-%m-%dT%H:%M:%S%z"), "load_average": os.getloadavg(),
-            "leaf_level": leaf, "decisions": decisions(beliefs),
+            "leaf_level": leaf, "decisions": decisions(beliefs), "deep": deep_decisions(beliefs),
             "roofline": {"flops_per_node": flops, "clock_ghz": ghz, "flops_per_cycle": FLOPS_PER_CYCLE,
                          "floor_ns_per_node": floor_ns,
                          "ns_per_node": leaf["ns_per_node"]["engine"],

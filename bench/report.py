@@ -97,6 +97,12 @@ def rows(result: dict) -> list[Row]:
                                f"{ms['slow_path']:.2f} ms, x{r['speedup']:.2f}; same decision: "
                                f"{r['same_decision']})", "<= 0.6 ms", f"{ms['engine']:.2f} ms",
                                _verdict(ms["engine"] <= 0.6)))
+        for r in eng.get("deep", []):
+            ms = r["ms_per_decision"]
+            out.append(Row("engine", f"{r['planner']} decision at its defaults, one vehicle, engine "
+                           f"(slow path {ms['slow_path']:.2f} ms, x{r['speedup']:.2f}; same "
+                           f"decisions: {r['same_decisions']})", "<= 1.5 ms", f"{ms['engine']:.2f} ms",
+                           _verdict(ms["engine"] <= 1.5)))
     an = result.get("analysis_speed")
     if an:
         rd, a = an["reading"], an["analysis"]

@@ -363,7 +363,7 @@ def _expand_soa(mean, cov, omegas, beacons, heard, parents_per_run,
         for j in range(m):
             cos_half[r, j] = math.cos(0.5 * T * omegas[r, j])
             sin_half[r, j] = math.sin(0.5 * T * omegas[r, j])
-    PB = max(1, BLOCK // m)
+    PB = max(1, min(BLOCK // m, M))  # parents per block; scratch no larger than the call needs
     NB = PB * m
     # parents of a block: sigma points, sines/cosines of their headings, their run's beacons
     Lpar = np.empty((3, 3))
