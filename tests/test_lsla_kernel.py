@@ -1,4 +1,6 @@
 """The compiled tree-level kernel computes the same UKF as aoa_ipp.ukf (the numpy reference)."""
+import functools
+
 import numpy as np
 import pytest
 
@@ -115,10 +117,12 @@ def test_per_parent_turn_rates_equal_shared_ones():
             assert np.array_equal(a[i:i + 1], b, equal_nan=True)
 
 
+@functools.cache
 def every_bearing_kernel():
     """The kernel as it was before the shared-bearing shortcut: an atan2 for every sigma
     point and beacon (this module's source with the shortcut's condition made false),
-    compiled as the kernel is."""
+    compiled as the kernel is. Built and compiled once per process (uncached, a compile
+    costs tens of seconds; the tests that use it only call it)."""
     import inspect
     import types
 
