@@ -188,8 +188,10 @@ def _day(result: dict, section: str) -> str:
     return when(result, section)[0][:10]
 
 
-#: sections README leaves to docs/PERFORMANCE.md: a comparison of two versions of the code
-NOT_IN_README = {"sweep_speed"}
+#: sections README leaves to docs/PERFORMANCE.md: a comparison of two versions of the code,
+#: the analysis's details, the deep planners against their older 20 ms target (the engine's
+#: rows give their decision times against today's)
+NOT_IN_README = {"sweep_speed", "analysis_speed", "deep"}
 
 
 def readme_table(result: dict) -> str:
