@@ -369,3 +369,40 @@ def test_through_the_pipeline_config():
     assert isinstance(planner, TreeSearch) and planner.params == TreeParams(depth=12, beam=0)
     with pytest.raises(ConfigError, match=r"planner\.depth: must be >= 1 \(got 0\)"):
         resolve({**base, "planner": {"name": "tree", "depth": 0}})
+
+
+@pytest.mark.parametrize("kw", [
+    {}, {"beam": 0, "depth": 4, "hold": 1}, {"dominance": True}, {"branch": "leaf"},
+    {"discount": 0.9}, {"objective": "predicted"}, {"objective": "trace", "beam": 5, "m": 5, "depth": 5},
+    {"predict_beacons": True}, {"hold": 3, "depth": 3, "dominance": True, "beam": 0},
+    {"dominance": True, "prune_radius": 1.0, "prune_heading": 1.0, "prune_tol": 0.5, "beam": 9},
+])
+def test_compiled_search_equals_python_loop(kw):
+    """The one compiled call per decision and the Python loop over levels (its exact slow
+    path) give the same decisions, costs, plans, node counts and steer-away flags, bit for
+    bit: random beliefs (headings at the seam, beacons unheard), a run that must steer away,
+    and runs decided alone and together."""
+    rng = np.random.default_rng(len(kw) + 17 * sum(len(str(v)) for v in kw.values()))
+    belief = random_belief(rng, 7)
+    belief.mean[:3, 2] = np.pi - 1e-4 * np.arange(1, 4)
+    belief.mean[3, :2] = belief.beacons[3, 0] + [0.01, 0.0]  # run 3 must steer away
+    belief.heard[3, 0] = True
+    planner = TreeSearch(**kw)
+    for b in (belief, Belief(*(getattr(belief, f)[1:2] for f in
+                               ("mean", "cov", "beacons", "beacon_velocity", "heard")))):
+        fast, n_fast, away_fast = planner.search(b, MODEL, UKF)
+        slow, n_slow, away_slow = planner.search(b, MODEL, UKF, compiled=False)
+        for f in FIELDS:
+            assert getattr(fast, f).tobytes() == getattr(slow, f).tobytes(), f
+        assert n_fast == n_slow and np.array_equal(away_fast, away_slow)
+    assert away_fast.dtype == bool
+
+
+def test_compiled_search_when_nothing_is_feasible():
+    belief = random_belief(np.random.default_rng(5), 4)
+    model = ModelParams(d_min=50.0)  # every node violates the proximity limit
+    fast, n_fast, away = TreeSearch().search(belief, model, UKF)
+    slow, n_slow, _ = TreeSearch().search(belief, model, UKF, compiled=False)
+    assert away.all() and n_fast == n_slow
+    for f in FIELDS:
+        assert getattr(fast, f).tobytes() == getattr(slow, f).tobytes(), f

@@ -45,8 +45,9 @@ from .base import Belief, LookaheadUKFParams, lookahead_ukf_param
 from .belief_search import (BeliefSearch, beacons_at, belief_arrays, branch_cost_param, expand,
                             feasible, finish, kernel_constants)
 from .lsla import node_objective
-from .._numba import njit as _njit
+from .._numba import HAVE_NUMBA, njit as _njit
 from ..kernels import chol3 as _chol3, wrap as _wrap
+from .lsla_kernel import expand_level, expand_nodes
 
 
 @dataclass(frozen=True)
@@ -120,6 +121,147 @@ def dominance_keep(order, run, pos, heading, cov, cost, radius, dheading, tol):
     return keep
 
 
+# --------------------------------------------------------------------------------------
+# The whole search in one compiled call (the engine's entry point for the tree): the same
+# levels, node evaluations, costs, pruning and choice as TreeSearch.search's Python loop,
+# which stays the exact slow path (``compiled=False``) and the oracle in the tests.
+
+#: node objectives the compiled search scores itself (logdet needs numpy's log: Python path)
+_OBJECTIVE_CODES = {"posterior": 0, "predicted": 1, "trace": 2}
+
+
+@_njit
+def _search_levels(mean0, cov0, beacons, velocity, heard, omegas, depth, hold, beam, dominance,
+                   radius, dheading, tol, objective, leaf_only, discounted, factors, predict_beacons, d_min,
+                   V, T, qdiag, sigma2, sigma2_min, wm, wc, lam, redraw):
+    """TreeSearch.search's loop for N runs with ``terminal_weight = 0`` and an objective of
+    ``_OBJECTIVE_CODES``; ``factors[s - 1]`` is BranchCost's ``discount ** (s - 1)`` (computed
+    by Python's pow, as BranchCost does), used where ``discounted``. Returns ``(cost (N,), turns (N, depth) int, waypoints (N, depth, 2),
+    done (N,) bool, evaluated)``; rows not ``done`` (no feasible branch) are undefined."""
+    n = mean0.shape[0]
+    m = omegas.shape[0]
+    run = np.arange(n)
+    mean = mean0.copy()
+    cov = cov0.copy()
+    cost = np.zeros(n)
+    ranked = cost.copy()
+    turns = np.zeros((n, depth), dtype=np.int64)
+    waypoints = np.zeros((n, depth, 2))
+    levels_done = 0
+    evaluated = 0
+    step = 0
+    for j in range(1, depth + 1):
+        M = run.shape[0]
+        if M == 0:
+            break
+        C = M * m
+        child_run = np.empty(C, dtype=np.int64)
+        k = np.empty(C, dtype=np.int64)
+        ccost = np.empty(C)
+        for p in range(M):
+            for c in range(m):
+                child_run[p * m + c] = run[p]
+                k[p * m + c] = c
+                ccost[p * m + c] = cost[p]
+        ok = np.ones(C, dtype=np.bool_)
+        own = np.empty((C, 1))
+        for c in range(C):
+            own[c, 0] = omegas[k[c]]
+        for h in range(hold):
+            step += 1
+            b = beacons + (step * T) * velocity if predict_beacons else beacons
+            if h == 0:
+                out = expand_level(mean, cov, omegas, b[run], heard[run], 1, V, T, qdiag, sigma2,
+                                   sigma2_min, wm, wc, lam, redraw, True, True)
+            else:
+                out = expand_nodes(mean, cov, own, b[child_run], heard[child_run], 1, V, T, qdiag,
+                                   sigma2, sigma2_min, wm, wc, lam, redraw, True, True)
+            evaluated += C
+            m_pred, p_upd, clearance = out[0], out[2], out[3]
+            det_pred, det_upd, tr_upd, pd_pred, pd_upd = out[4], out[5], out[6], out[7], out[8]
+            factor = factors[step - 1]
+            P = m_pred.shape[0]
+            w = m_pred.shape[1]
+            for a in range(P):
+                for c in range(w):
+                    i = a * w + c
+                    if objective == 1:
+                        obj = det_pred[a, c] if pd_pred[a, c] else np.inf
+                    elif objective == 0:
+                        obj = det_upd[a, c] if pd_upd[a, c] else np.inf
+                    else:
+                        obj = tr_upd[a, c] if pd_upd[a, c] else np.inf
+                    ok[i] = ok[i] & (not (clearance[a, c] < d_min)) & np.isfinite(obj)
+                    if leaf_only:
+                        ccost[i] = obj
+                    elif discounted:
+                        ccost[i] = ccost[i] + factor * obj
+                    else:
+                        ccost[i] = ccost[i] + obj
+            mean = m_pred.reshape(C, 3)
+            cov = p_upd.reshape(C, 3, 3)
+        # keep the feasible children; prune them unless this is the last level
+        keep = np.flatnonzero(ok)
+        if j < depth and keep.size:
+            K = keep.size
+            sel = np.empty(K, dtype=np.int64)
+            n_sel = 0
+            start = 0
+            while start < K:  # runs are contiguous and ascending among the nodes
+                stop = start
+                while stop < K and child_run[keep[stop]] == child_run[keep[start]]:
+                    stop += 1
+                seg = keep[start:stop]
+                order = np.argsort(ccost[seg], kind="mergesort")  # stable: ties to the index
+                take = order.shape[0] if beam == 0 else min(beam, order.shape[0])
+                for q in range(take):
+                    sel[n_sel] = start + order[q]
+                    n_sel += 1
+                start = stop
+            sel = sel[:n_sel]
+            if dominance:
+                idx = keep[sel]
+                pos = np.ascontiguousarray(mean[idx, :2])
+                heading = np.ascontiguousarray(mean[idx, 2])
+                sub_keep = dominance_keep(np.arange(n_sel), child_run[idx], pos, heading,
+                                          np.ascontiguousarray(cov[idx]), ccost[idx], radius,
+                                          dheading, tol)
+                sel = sel[sub_keep]
+            keep = keep[np.sort(sel)]
+        parent = keep // m
+        new_turns = np.zeros((keep.size, depth), dtype=np.int64)
+        new_way = np.zeros((keep.size, depth, 2))
+        for q in range(keep.size):
+            c = keep[q]
+            for d in range(j - 1):
+                new_turns[q, d] = turns[parent[q], d]
+                new_way[q, d, 0] = waypoints[parent[q], d, 0]
+                new_way[q, d, 1] = waypoints[parent[q], d, 1]
+            new_turns[q, j - 1] = k[c]
+            new_way[q, j - 1, 0] = mean[c, 0]
+            new_way[q, j - 1, 1] = mean[c, 1]
+        turns, waypoints = new_turns, new_way
+        run = child_run[keep]
+        mean = np.ascontiguousarray(mean[keep])
+        cov = np.ascontiguousarray(cov[keep])
+        cost = ccost[keep]
+        ranked = cost
+        levels_done = j
+    chosen = np.full(n, np.inf)
+    best_turns = np.zeros((n, depth), dtype=np.int64)
+    best_way = np.zeros((n, depth, 2))
+    done = np.zeros(n, dtype=np.bool_)
+    if levels_done == depth:
+        for q in range(run.shape[0]):  # first minimum per run, nodes in lexicographic order
+            r = run[q]
+            if not done[r] or ranked[q] < chosen[r]:
+                done[r] = True
+                chosen[r] = ranked[q]
+                best_turns[r] = turns[q]
+                best_way[r] = waypoints[q]
+    return chosen, best_turns, best_way, done, evaluated
+
+
 class TreeSearch(BeliefSearch):
     """Pruned deep look-ahead (module docstring); memoryless (``state`` passed through)."""
 
@@ -146,16 +288,38 @@ class TreeSearch(BeliefSearch):
             order = order[keep[order]]
         return np.sort(order)
 
-    def search(self, belief: Belief, model: ModelParams, ukf: UKFParams):
+    def search(self, belief: Belief, model: ModelParams, ukf: UKFParams, compiled: bool = True):
         """Run the search for N runs: ``(Decision, nodes_evaluated, steered_away)``: the
         number of filter-step node evaluations (the kernel's children) of the whole batch,
-        and (N,) bool, the runs with no feasible branch."""
+        and (N,) bool, the runs with no feasible branch.
+
+        With numba, an objective the compiled search scores and no terminal cost, the whole
+        search is one compiled call (:func:`_search_levels`); ``compiled=False`` runs the
+        Python loop over levels, its exact slow path (the same bits)."""
         p = self.params
         omegas = self.turn_rates(model)
         m = p.m
         arrays = belief_arrays(belief, p.predict_beacons)
         mean0, cov0, heard, beacons, velocity = arrays
         n = mean0.shape[0]
+        if (compiled and HAVE_NUMBA and p.objective in _OBJECTIVE_CODES
+                and p.terminal_weight == 0.0):
+            steps = p.depth * p.hold
+            factors = np.array([p.discount ** (s - 1) for s in range(1, steps + 1)])
+            chosen_cost, turns, waypoints, done, evaluated = _search_levels(
+                np.ascontiguousarray(mean0), np.ascontiguousarray(cov0), np.ascontiguousarray(beacons),
+                np.zeros_like(beacons) if velocity is None else np.ascontiguousarray(velocity),
+                np.ascontiguousarray(heard), omegas, p.depth, p.hold, p.beam, p.dominance,
+                p.prune_radius, p.prune_heading, p.prune_tol, _OBJECTIVE_CODES[p.objective],
+                p.branch == "leaf", p.discount != 1.0, factors, p.predict_beacons, model.d_min,
+                *kernel_constants(model, ukf))
+            branch = np.empty((n, p.depth))
+            plan = np.empty((n, p.depth, 2))
+            branch[done] = omegas[turns[done]]
+            plan[done] = waypoints[done]
+            decision, away, fallback = finish(branch, plan, chosen_cost, arrays, omegas, p.depth,
+                                              p.hold, p.objective, p.predict_beacons, model, ukf)
+            return decision, int(evaluated) + fallback, away
 
         consts = kernel_constants(model, ukf)
         run = np.arange(n)
