@@ -196,3 +196,28 @@ def test_through_the_pipeline_config():
     assert isinstance(planner, CEM) and planner.params == CEMParams(samples=10)
     with pytest.raises(ConfigError, match=r"planner\.elites: must be <= samples"):
         resolve({**base, "planner": {"name": "cem", "samples": 3, "elites": 4}})
+
+
+@pytest.mark.parametrize("kw", [
+    {}, {"branch": "leaf"}, {"discount": 0.8}, {"objective": "predicted"},
+    {"objective": "trace", "hold": 1, "horizon": 5}, {"predict_beacons": True},
+    {"samples": 7, "elites": 2, "iterations": 4, "hold": 3, "horizon": 3},
+])
+def test_compiled_scoring_equals_python_loop(kw):
+    """Scoring every round in one compiled call and in the Python loop over filter steps (its
+    exact slow path) gives the same decisions, plans, costs, node counts, steer-away flags and
+    next states, bit for bit, over three decisions in a row (each warm-started from the last)."""
+    belief = random_belief(np.random.default_rng(len(kw)), 5)
+    belief.mean[1, :2] = belief.beacons[1, 0] + [0.01, 0.0]  # run 1 steers away
+    belief.heard[1, 0] = True
+    planner = CEM(**kw)
+    fast_state = planner.init_state(rngs(range(5)), MODEL)
+    slow_state = planner.init_state(rngs(range(5)), MODEL)
+    for _ in range(3):
+        fast, fast_state, n_fast, away_fast = planner.search(fast_state, belief, MODEL, UKF)
+        slow, slow_state, n_slow, away_slow = planner.search(slow_state, belief, MODEL, UKF,
+                                                             compiled=False)
+        for f in ("omega", "cost", "branch", "plan"):
+            assert getattr(fast, f).tobytes() == getattr(slow, f).tobytes(), f
+        assert fast_state.plan.tobytes() == slow_state.plan.tobytes()
+        assert n_fast == n_slow and np.array_equal(away_fast, away_slow)

@@ -32,6 +32,8 @@ from .base import Belief, LookaheadUKFParams, lookahead_ukf_param
 from .belief_search import (BeliefSearch, beacons_at, belief_arrays, branch_cost_param, expand,
                             feasible, finish, kernel_constants)
 from .lsla import node_objective
+from .lsla_kernel import expand_nodes
+from .._numba import HAVE_NUMBA, njit as _njit
 
 #: turn rates the steer-away fallback chooses from (LSLA's default m)
 STEER_AWAY_RATES = 3
@@ -62,6 +64,59 @@ class CEMParams(Params):
             raise ParamError("elites", f"must be <= samples = {self.samples} (got {self.elites})")
 
 
+#: node objectives the compiled scoring computes itself (logdet needs numpy's log: Python path)
+_OBJECTIVE_CODES = {"posterior": 0, "predicted": 1, "trace": 2}
+
+
+@_njit
+def _score_sequences(mean, cov, beacons, velocity, heard, omegas, per_run, hold, objective,
+                     leaf_only, discounted, factors, predict_beacons, d_min,
+                     V, T, qdiag, sigma2, sigma2_min, wm, wc, lam, redraw):
+    """CEM.score's loop in one compiled call, for ``terminal_weight = 0`` and an objective of
+    ``_OBJECTIVE_CODES``: the sequences ``omegas`` (R, H) from beliefs ``mean`` (R, 3), ``cov``
+    (R, 3, 3), ``per_run`` sequences per run; ``factors[s - 1]`` is BranchCost's ``discount **
+    (s - 1)`` (Python's pow), used where ``discounted``. Returns (total cost (R,), +inf where
+    infeasible; level-end positions (R, H, 2))."""
+    R, H = omegas.shape
+    cost = np.zeros(R)
+    ok = np.ones(R, dtype=np.bool_)
+    waypoints = np.empty((R, H, 2))
+    own = np.empty((R, 1))
+    step = 0
+    for j in range(H):
+        for r in range(R):
+            own[r, 0] = omegas[r, j]
+        for _ in range(hold):
+            step += 1
+            b = beacons + (step * T) * velocity if predict_beacons else beacons
+            out = expand_nodes(mean, cov, own, b, heard, per_run, V, T, qdiag, sigma2,
+                               sigma2_min, wm, wc, lam, redraw, True, True)
+            clearance, det_pred, det_upd, tr_upd, pd_pred, pd_upd = out[3:]
+            for r in range(R):
+                if objective == 1:
+                    obj = det_pred[r, 0] if pd_pred[r, 0] else np.inf
+                elif objective == 0:
+                    obj = det_upd[r, 0] if pd_upd[r, 0] else np.inf
+                else:
+                    obj = tr_upd[r, 0] if pd_upd[r, 0] else np.inf
+                ok[r] = ok[r] & (not (clearance[r, 0] < d_min)) & np.isfinite(obj)
+                if leaf_only:
+                    cost[r] = obj
+                elif discounted:
+                    cost[r] = cost[r] + factors[step - 1] * obj
+                else:
+                    cost[r] = cost[r] + obj
+            mean = out[0].reshape(R, 3)
+            cov = out[2].reshape(R, 3, 3)
+        for r in range(R):
+            waypoints[r, j, 0] = mean[r, 0]
+            waypoints[r, j, 1] = mean[r, 1]
+    for r in range(R):
+        if not ok[r]:
+            cost[r] = np.inf
+    return cost, waypoints
+
+
 @dataclass
 class CEMState:
     """rngs: the N runs' planner streams (advanced by every decision); plan (N, horizon):
@@ -82,15 +137,27 @@ class CEM(BeliefSearch):
     def init_state(self, rngs, model: ModelParams) -> CEMState:
         return CEMState(list(rngs), np.full((len(rngs), self.params.horizon), np.nan))
 
-    def score(self, omegas, mean0, cov0, beacons, velocity, heard, model, ukf):
+    def score(self, omegas, mean0, cov0, beacons, velocity, heard, model, ukf, compiled=True):
         """Branch costs of S sequences per run: omegas (N, S, H) -> cost (N, S), level-end
-        positions (N, S, H, 2)."""
+        positions (N, S, H, 2). With numba, an objective the compiled loop scores and no
+        terminal cost, one compiled call (:func:`_score_sequences`); ``compiled=False`` runs
+        the Python loop over filter steps, its exact slow path (the same bits)."""
         p = self.params
         n, S, H = omegas.shape
         consts = kernel_constants(model, ukf)
         mean = np.repeat(mean0, S, axis=0)
         cov = np.repeat(cov0, S, axis=0)
         flat = omegas.reshape(n * S, H)
+        if (compiled and HAVE_NUMBA and p.objective in _OBJECTIVE_CODES
+                and p.terminal_weight == 0.0):
+            factors = np.array([p.discount ** (s - 1) for s in range(1, H * p.hold + 1)])
+            total, waypoints = _score_sequences(
+                np.ascontiguousarray(mean), np.ascontiguousarray(cov), np.ascontiguousarray(beacons),
+                np.zeros_like(beacons) if velocity is None else np.ascontiguousarray(velocity),
+                np.ascontiguousarray(heard), np.ascontiguousarray(flat, dtype=float), S, p.hold,
+                _OBJECTIVE_CODES[p.objective], p.branch == "leaf", p.discount != 1.0, factors,
+                p.predict_beacons, model.d_min, *consts)
+            return total.reshape(n, S), waypoints.reshape(n, S, H, 2)
         cost = np.zeros(n * S)
         ok = np.ones(n * S, dtype=bool)
         waypoints = np.empty((n * S, H, 2))
@@ -115,9 +182,11 @@ class CEM(BeliefSearch):
         steps = np.concatenate([steps[:, 1:], steps[:, -1:]], axis=1)
         return steps.reshape(plan.shape[0], self.params.horizon, self.params.hold).mean(axis=2)
 
-    def search(self, state: CEMState, belief: Belief, model: ModelParams, ukf: UKFParams):
+    def search(self, state: CEMState, belief: Belief, model: ModelParams, ukf: UKFParams,
+               compiled: bool = True):
         """``(Decision, new_state, nodes_evaluated, steered_away)`` for the N runs of
-        ``state``; the last (N,) bool: the runs none of whose samples was feasible."""
+        ``state``; the last (N,) bool: the runs none of whose samples was feasible.
+        ``compiled=False``: every round scored by the Python loop (:meth:`score`)."""
         p = self.params
         arrays = belief_arrays(belief, p.predict_beacons)
         mean0, cov0, heard, beacons, velocity = arrays
@@ -136,7 +205,8 @@ class CEM(BeliefSearch):
             z = np.stack([rng.standard_normal((S - 1, H)) for rng in state.rngs])
             z = np.concatenate([np.zeros((n, 1, H)), z], axis=1)
             omegas = np.clip(mu[:, None, :] + sigma[:, None, :] * z, -w, w)
-            cost, waypoints = self.score(omegas, mean0, cov0, beacons, velocity, heard, model, ukf)
+            cost, waypoints = self.score(omegas, mean0, cov0, beacons, velocity, heard, model, ukf,
+                                         compiled)
             order = np.argsort(cost, axis=1, kind="stable")
             top = order[:, 0]
             better = cost[rows, top] < best_cost
