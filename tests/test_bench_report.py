@@ -38,9 +38,13 @@ def test_readme_table_has_one_date_and_the_numbers_of_bench_json():
     assert len(dates) == 1, dates
     # the sweep row carries bench.json's own number, rounded as printed
     assert f"{RESULT['sweep']['wall_total_s']:.0f} s" in table
-    # a row of another day is not in README's table but is in the full one
-    assert "LSLA l=4, m=7 decision" not in table
-    assert "LSLA l=4, m=7 decision" in report.full_table(RESULT)
+    # the rows of other days are not in README's table but are in the full one
+    (day,) = dates
+    older = [r for r in report.rows(RESULT) if report._day(RESULT, r.section) != day]
+    assert older
+    for r in older:
+        assert f"| {r.measure} |" not in table
+        assert f"| {r.measure} |" in report.full_table(RESULT)
 
 
 def test_a_changed_measurement_makes_the_table_stale():
