@@ -110,6 +110,7 @@ def analyze_cell(cell_dir, window_s: float | None = None, band: float = M.DEFAUL
     out = dict(desc)
     out["runs"] = cell.runs_expected if cell.runs_expected is not None else cell.n_runs
     out["steps"] = cell.n_steps
+    out["duration_s"] = float(cell.t[-1] - cell.t[0]) if cell.n_steps else None
     out["window_s"] = w
     out["band"] = float(band)
     out["settling"] = settling
@@ -124,7 +125,8 @@ def analyze_cell(cell_dir, window_s: float | None = None, band: float = M.DEFAUL
     _put_metrics(out, "reference", cm, cell)
     br = cm.bootstrap
     out["bootstrap"] = {"resamples": int(n_boot), "seed": int(seed),
-                        "avg_objective_method": "bootstrap over runs, log-basic interval",
+                        "avg_objective_method": "bootstrap over runs, log-basic interval "
+                                                "about the plug-in value",
                         "settling_time_method": "delete-d jackknife over runs (Shao & Wu 1989), "
                                                 f"d = {br.jackknife_delete if br else None}, 500 subsets",
                         "settling_unsettled_fraction": br.unsettled_fraction if br else None}
@@ -273,7 +275,8 @@ def _summary_row(rel: str, m: dict | None, error: str | None) -> list:
 
 def _brief(m: dict) -> str:
     """One line per analysed cell: runs, the table's ``brief`` metrics, divergent runs."""
-    parts = [f"{m['runs_used']}/{m['runs']} runs"]
+    rough = " (rough look)" if m["runs_used"] < M.ROUGH_LOOK_RUNS else ""
+    parts = [f"{m['runs_used']}/{m['runs']} runs{rough}"]
     parts += [metric.brief.format(metric.format(m.get(key)))
               for key, metric in M.METRICS.items() if metric.brief]
     text = ", ".join(parts)
@@ -300,6 +303,40 @@ def _print_cell(m: dict, rel: str) -> None:
     for p in m["damaged_files"]:
         lost = "" if p["steps_lost"] is None else f" ({p['steps_lost']} steps lost)"
         print(f"  skipped {p['file']}: {p['problem']}{lost}")
+    if m["runs_used"] < M.ROUGH_LOOK_RUNS:
+        print(f"  rough look: {m['runs_used']} runs (below {M.ROUGH_LOOK_RUNS} the intervals are "
+              "wide and rest on few runs)")
+    print("  [lo, hi]: 95 % interval over runs (docs/MODEL.md §Metrics / Intervals)")
+
+
+def _closing_lines(root: Path, cells: list[tuple[str, dict]], figures: bool) -> list[str]:
+    """Where the figures are and how to view a run: the last lines aoa-analyze prints."""
+    import shlex
+
+    def at(rel: str) -> Path:
+        return root if rel == "." else root / rel
+
+    lines = []
+    if figures:
+        names = ("avg_objective.png", "decision_time.png", "table2_heatmap.png",
+                 "table3_heatmap.png")
+        sweep = [str(root / n) for n in names if (root / n).is_file()] if len(cells) > 1 else []
+        per_cell = [n for n in ("objective.png", "trajectory.png", "nees.png")
+                    if (at(cells[0][0]) / n).is_file()] if cells else []
+        if sweep:
+            lines.append("figures: " + ", ".join(sweep))
+        if per_cell:
+            where = ("in each cell directory, e.g. " if len(cells) > 1 else "in ")
+            lines.append(("figures of a cell: " if len(cells) > 1 else "figures: ")
+                         + ", ".join(per_cell) + f" {where}{at(cells[0][0])}")
+    else:
+        lines.append("figures: none (--no-figures)")
+    if cells:
+        rel, m = cells[0]
+        run = (m.get("run_index") or [0])[0]
+        path = shlex.quote(str(at(rel) / f"run_{int(run):04d}.mcap"))
+        lines.append(f"view a run: aoa-view {path} (without a display: add --save run.rrd)")
+    return lines
 
 
 def _metrics_help() -> str:
@@ -436,6 +473,7 @@ def main(argv=None) -> int:
         if not ok:
             return _fail(results[0][2], 1)
         _print_cell(ok[0][1], str(root))
+        print("\n".join(_closing_lines(root, ok, not args.no_figures)))
         return 0
 
     with open(root / "summary.csv", "w", newline="") as f:
@@ -468,6 +506,7 @@ def main(argv=None) -> int:
     failed = [(rel, err) for rel, m, err in results if m is None]
     if not ok:
         return _fail(f"{root}: none of the {n} cells could be analysed", 1)
+    print("\n" + "\n".join(_closing_lines(root, ok, not args.no_figures)))
     if failed:
         print(f"{PROG}: {len(failed)} of {n} cells could not be analysed: "
               + ", ".join(rel for rel, _ in failed), file=sys.stderr)

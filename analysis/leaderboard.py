@@ -141,8 +141,8 @@ def _read(entry: Entry) -> None:
 def objective_curve(cell, n_boot: int = M.DEFAULT_BOOTSTRAP, seed: int = M.DEFAULT_SEED) -> dict:
     """A_k of a loaded cell with a pointwise 95 % interval: {t, A, lo, hi} (K+1,) each.
 
-    The interval at step k is the log-basic bootstrap interval
-    (:func:`analysis.metrics.log_basic_interval`) of A_k from the replicates of
+    The interval at step k is the bootstrap interval of the average objective's method
+    (:func:`analysis.metrics.objective_interval`) of A_k from the replicates of
     :func:`analysis.metrics.bootstrap_objective` (the resamples behind the cell's
     ``avg_objective_ci``); NaN where A_k is undefined.
     """
@@ -156,7 +156,7 @@ def objective_curve(cell, n_boot: int = M.DEFAULT_BOOTSTRAP, seed: int = M.DEFAU
     reps = M.bootstrap_objective(e, n_boot=n_boot, seed=seed)
     lo, hi = np.full(K1, np.nan), np.full(K1, np.nan)
     for k in range(K1):
-        lo[k], hi[k] = M.log_basic_interval(reps[:, k], A[k])
+        lo[k], hi[k] = M.objective_interval(reps[:, k], A[k], cell.n_runs)
     return {"t": cell.t, "A": A, "lo": lo, "hi": hi}
 
 

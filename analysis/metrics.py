@@ -38,6 +38,7 @@ from scipy import special
 from aoa_ipp.angles import wrap
 from aoa_ipp.bounds import pcrlb
 from aoa_ipp.model import ModelParams
+from pipeline.schema import MIN_RUNS
 
 #: Default settling band: 5 % of the log10 excursion (docs/MODEL.md §Metrics / Settling time).
 DEFAULT_BAND = 0.05
@@ -47,8 +48,12 @@ DEFAULT_SETTLING = SETTLING_DEFINITIONS[0]
 #: Default number of bootstrap resamples and its seed (results are repeatable).
 DEFAULT_BOOTSTRAP = 1000
 DEFAULT_SEED = 0
-#: Minimum number of runs for a non-singular 3x3 sample covariance of the errors.
-MIN_RUNS_FOR_A = 4
+#: Minimum number of runs for a non-singular 3x3 sample covariance of the errors: the
+#: schema's minimum of ``runs`` (pipeline.schema.MIN_RUNS), so a config with fewer is refused.
+MIN_RUNS_FOR_A = MIN_RUNS
+#: Below this many runs a cell is a rough look: its intervals are wide and their coverage
+#: rests on few runs (docs/MODEL.md §Metrics / Intervals); the tables say so.
+ROUGH_LOOK_RUNS = 30
 
 
 # --------------------------------------------------------------------------- errors
@@ -361,22 +366,22 @@ def jackknife_settling_interval(e, t, window_s: float, band: float = DEFAULT_BAN
     return max(est - half, 0.0), min(est + half, float(t[-1] - t[0])), d, unsettled
 
 
-def log_basic_interval(replicates, estimate, level: float = 0.95):
+def log_basic_interval(replicates, estimate, level: float = 0.95, plug_in: float | None = None):
     """Basic (pivotal) bootstrap interval on the log scale -> (lo, hi).
 
     For a positive scale-like statistic (a determinant of a sample covariance) the ratio
     ``theta_hat / theta`` is nearly pivotal, and the bootstrap imitates it by
-    ``theta* / theta_hat``: ``[theta_hat^2 / q_hi, theta_hat^2 / q_lo]`` with ``q`` the
-    percentiles of the replicates. The plain percentile interval inherits the downward
-    bias of ``det`` under resampling (ties among resampled runs shrink it) and under-covers
-    (about 88 % for a nominal 95 % with N = 100 runs, as in tests/test_metrics.py); this one
-    covers about 93 %. BCa was tried too: its corrected levels reach 0.999, so its upper
-    end rests on the top one or two of 1000 replicates. ``(nan, nan)`` if the estimate or
-    the replicates are NaN; ``hi = inf`` when degenerate resamples reach the lower quantile.
+    ``theta* / theta_plug``, where ``theta_plug`` is the value the replicates estimate: the
+    statistic of the sample seen as the population (``plug_in``, default the estimate).
+    The interval is ``[theta_hat theta_plug / q_hi, theta_hat theta_plug / q_lo]`` with ``q``
+    the percentiles of the replicates. ``(nan, nan)`` if the estimate or the replicates are
+    NaN; ``hi = inf`` when degenerate resamples reach the lower quantile.
     """
     r = np.asarray(replicates, dtype=float)
     est = float(estimate)
-    if r.size == 0 or not np.isfinite(est) or est <= 0 or np.isnan(r).any():
+    plug = est if plug_in is None else float(plug_in)
+    if (r.size == 0 or not np.isfinite(est) or est <= 0 or not np.isfinite(plug) or plug <= 0
+            or np.isnan(r).any()):
         return float("nan"), float("nan")
     # A resample with 3 or fewer distinct runs has a singular covariance (det <= 0 up to
     # rounding): it sits at the bottom of the log scale. If it reaches the 2.5 % quantile
@@ -385,16 +390,43 @@ def log_basic_interval(replicates, estimate, level: float = 0.95):
         logs = np.where(r > 0, np.log(np.where(r > 0, r, 1.0)), -1e300)
     alpha = 1.0 - level
     qlo, qhi = np.percentile(logs, [100 * alpha / 2, 100 * (1 - alpha / 2)], method="linear")
-    le = np.log(est)
+    centre = np.log(est) + np.log(plug)
     with np.errstate(over="ignore", invalid="ignore"):
-        lo, hi = np.exp(2 * le - qhi), np.exp(2 * le - qlo)
+        lo, hi = np.exp(centre - qhi), np.exp(centre - qlo)
     return float(lo), float(hi)
+
+
+def objective_interval(replicates, estimate, n_runs: int, level: float = 0.95):
+    """95 % interval of a determinant of the runs' error covariance (``A_k`` or its window
+    mean, the average objective) from its bootstrap replicates over runs -> (lo, hi).
+
+    The log-basic interval (:func:`log_basic_interval`) about the plug-in value. ``A_k``
+    divides by ``N - 1``; a resample's covariance (divisor ``N - 1`` of ``N`` draws with
+    replacement) estimates the covariance of the sample seen as a population, which divides
+    by ``N``. The replicates therefore estimate ``((N - 1) / N)^3 A_k`` (a 3x3 determinant),
+    not ``A_k``: taking ``A_k`` as their centre reads that factor as a bias of ``A_k`` and
+    moves the interval up by ``(N / (N - 1))^3`` (1.37 at N = 10, 1.11 at 30, 1.03 at 100).
+    Averaged over a window the replicates spread less than that shift, and the interval
+    missed its own estimate (``2.20 [2.28, 15.52]`` at 10 runs). Centred at the plug-in value
+    it contains the estimate; where the remaining bias estimate still exceeds the
+    half-width, the interval is extended to the estimate, so it always contains it.
+    Coverage of the true value by simulation: ``python -m analysis.interval_coverage``
+    (docs/MODEL.md §Metrics / Intervals).
+    """
+    est = float(estimate)
+    n = int(n_runs)
+    plug = ((n - 1) / n) ** 3 * est if n > 1 else float("nan")
+    lo, hi = log_basic_interval(replicates, est, level, plug_in=plug)
+    if not (np.isfinite(lo) and np.isfinite(hi)):
+        return lo, hi
+    return min(lo, est), max(hi, est)
 
 
 @dataclass
 class BootstrapResult:
-    """95 % intervals over runs: the average objective (bootstrap, log-basic) and the settling
-    time (delete-d jackknife, see :func:`jackknife_settling_interval`)."""
+    """95 % intervals over runs: the average objective (bootstrap, log-basic about the plug-in
+    value, :func:`objective_interval`) and the settling time (delete-d jackknife, see
+    :func:`jackknife_settling_interval`)."""
 
     avg_objective_ci: tuple[float, float]
     settling_time_ci: tuple[float, float]
@@ -410,18 +442,26 @@ def bootstrap(e, t, window_s: float, band: float = DEFAULT_BAND,
     """95 % bootstrap intervals over runs for the average objective and the settling time
     of ``A_k``; each resample recomputes ``A_k`` from resampled runs.
 
-    The average objective gets the log-scale basic interval (:func:`log_basic_interval`);
+    The average objective gets the log-basic interval about the plug-in value
+    (:func:`avg_objective_interval`, :func:`objective_interval`);
     the settling time the delete-d jackknife interval (:func:`jackknife_settling_interval`:
     a bootstrap resample's ``A_k`` is noisier than the sample's and settles late).
     """
-    # only the final window's determinants: the replicates enter through their window mean
-    window = final_window(t, window_s)
-    avg = bootstrap_objective(e, n_boot=n_boot, seed=seed, steps=window).mean(axis=-1)
-    est = window_mean(actual_objective(e), t, window_s)
     lo, hi, d, unsettled = jackknife_settling_interval(e, t, window_s, band, seed=seed, level=level,
                                                    definition=definition)
-    return BootstrapResult(log_basic_interval(avg, est, level), (lo, hi), unsettled,
-                           int(n_boot), int(seed), d)
+    return BootstrapResult(avg_objective_interval(e, t, window_s, n_boot, seed, level), (lo, hi),
+                           unsettled, int(n_boot), int(seed), d)
+
+
+def avg_objective_interval(e, t, window_s: float, n_boot: int = DEFAULT_BOOTSTRAP,
+                           seed: int = DEFAULT_SEED, level: float = 0.95):
+    """The average objective's 95 % interval over runs (:func:`objective_interval` of the
+    window means of :func:`bootstrap_objective`'s replicates): (N, K+1, 3) errors -> (lo, hi)."""
+    # only the final window's determinants: the replicates enter through their window mean
+    window = final_window(t, window_s)
+    reps = bootstrap_objective(e, n_boot=n_boot, seed=seed, steps=window).mean(axis=-1)
+    est = window_mean(actual_objective(e), t, window_s)
+    return objective_interval(reps, est, np.asarray(e).shape[0], level)
 
 
 # --------------------------------------------------------------------------- divergent runs
@@ -875,7 +915,8 @@ for _metric in (
            "A_k = det cov_runs(e_k) averaged over the final window (paper Sec. 5)",
            brief="avg objective {}"),
     Metric("avg_objective_ci", _avg_objective_ci, DET_UNIT, None, ".3g",
-           "95 % interval of avg_objective (bootstrap over runs, log-basic)", kind="interval"),
+           "95 % interval of avg_objective (bootstrap over runs, log-basic about the "
+           "plug-in value)", kind="interval"),
     Metric("avg_objective_theoretical", _avg_objective_theoretical, DET_UNIT,
            Tolerance("log10", 0.15), ".3g", "mean_runs det P_k|k averaged over the final window"),
     Metric("settling_time_s", _settling_time, "s", Tolerance("abs", 30.0), ".0f",

@@ -1,7 +1,10 @@
 """Tables 2-3 of the paper (scenario 1, LSLA l x m grid) beside the project's values.
 
 Each cell of a table shows ours with its 95 % interval over runs (bootstrap for the average
-objective, delete-d jackknife for the settling time) and the paper's value.
+objective, delete-d jackknife for the settling time) and the paper's value, labelled with the
+paper's setup where the cell's runs, duration or window differ from it (:data:`PAPER_SETUP`).
+Above the grid a legend says what the brackets, the parentheses and the unit are; below
+:data:`analysis.metrics.ROUGH_LOOK_RUNS` runs per cell the title says ``rough look: N runs``.
 Table 2 is the average objective in units of 1e-11, Table 3 the settling time in s.
 A value that could not be computed is shown as ``n/a`` with a numbered note saying why;
 NaN or Inf is never written as a number.
@@ -14,7 +17,7 @@ import csv
 import io
 import math
 
-from analysis.metrics import METRICS
+from analysis.metrics import DET_UNIT, METRICS, ROUGH_LOOK_RUNS
 
 L_VALUES = (1, 2, 3, 4)
 M_VALUES = (3, 4, 5, 6, 7)
@@ -34,6 +37,33 @@ PAPER_TABLE3 = {
     (4, 3): 183, (4, 4): 201, (4, 5): 173, (4, 6): 170, (4, 7): 185,
 }
 
+#: The setup of the paper's Tables 2-3: runs per cell, the runs' duration and the final
+#: window (the paper does not state its window; 200 s is this project's reading, docs/MODEL.md
+#: §Choices the paper leaves open). A cell of another setup shows the paper's value with the
+#: setup it is for.
+PAPER_SETUP = {"runs": 100, "duration_s": 500.0, "window_s": 200.0}
+
+
+def paper_setup_difference(row: dict) -> str | None:
+    """None when the cell ``row`` (a metrics dict) ran the paper's setup
+    (:data:`PAPER_SETUP`), else what the paper's value is for: the paper's values of the
+    settings that differ (or are unknown), e.g. ``"100 runs"`` or ``"100 runs x 500 s"``."""
+    def same(key):
+        v = row.get(key)
+        return isinstance(v, (int, float)) and not isinstance(v, bool) and \
+            math.isclose(float(v), PAPER_SETUP[key])
+
+    parts = []
+    if not same("runs"):
+        parts.append(f"{PAPER_SETUP['runs']} runs")
+    if not same("duration_s"):
+        parts.append(f"{PAPER_SETUP['duration_s']:g} s")
+    text = " x ".join(parts)
+    if not same("window_s"):
+        text += (", " if text else "") + f"window {PAPER_SETUP['window_s']:g} s"
+    return text or None
+
+
 def _objective_text(v: float) -> str:
     """Two decimals in the paper's range (0.1 to 100, units of 1e-11), else 3 significant
     digits, so a value orders of magnitude off the paper's still shows."""
@@ -44,10 +74,15 @@ TABLES = {
     "table2": {"title": "Table 2 - average objective (units of 1e-11), scenario 1",
                "metric": "avg_objective", "ci": "avg_objective_ci", "scale": 1e-11,
                "paper": PAPER_TABLE2, "fmt": _objective_text,
+               "unit": f"1e-11 {DET_UNIT} (det of the covariance of the "
+                       "errors in x, y (km) and heading (rad) across runs, averaged over the "
+                       "final window; lower is better)",
                "interval": "bootstrap, log-basic"},
     "table3": {"title": "Table 3 - settling time of the objective (s), scenario 1",
                "metric": "settling_time_s", "ci": "settling_time_ci", "scale": 1.0,
                "paper": PAPER_TABLE3, "fmt": METRICS["settling_time_s"].format,
+               "unit": "seconds from the start until log10 of the objective stays within 5 % "
+                       "of its excursion from its final-window mean",
                "interval": "delete-d jackknife"},
 }
 
@@ -85,12 +120,13 @@ def build_table(cells: dict, which: str) -> dict:
     for l in ls:
         for m in ms:
             e = {"ours": None, "lo": None, "hi": None, "paper": spec["paper"].get((l, m)),
-                 "runs": None, "reason": None}
+                 "runs": None, "reason": None, "paper_for": None}
             r = cells.get((l, m))
             if r is None:
                 e["reason"] = "not run"
             else:
                 e["runs"] = r.get("runs_used", r.get("runs"))
+                e["paper_for"] = paper_setup_difference(r)
                 v = r.get(spec["metric"])
                 if _finite(v):
                     e["ours"] = v / spec["scale"]
@@ -101,6 +137,13 @@ def build_table(cells: dict, which: str) -> dict:
                 if isinstance(ci, (list, tuple)) and len(ci) == 2 and all(_finite(c) for c in ci):
                     e["lo"], e["hi"] = ci[0] / spec["scale"], ci[1] / spec["scale"]
             entries[(l, m)] = e
+    # a cell not run is labelled as the cells that were (the sweep's setup)
+    ran = [e["paper_for"] for e in entries.values() if e["runs"] is not None]
+    if ran:
+        common = max(set(ran), key=lambda v: (ran.count(v), v or ""))
+        for e in entries.values():
+            if e["runs"] is None:
+                e["paper_for"] = common
     reps = {r.get("replications") for r in cells.values() if r.get("replications")}
     interval = spec["interval"] + " over runs"
     if reps:
@@ -109,7 +152,41 @@ def build_table(cells: dict, which: str) -> dict:
                     "replications on); a cell of one seed shows its interval over runs")
     return {"which": which, "title": spec["title"], "rows": ls, "cols": ms,
             "entries": entries, "fmt": spec["fmt"], "interval": interval,
-            "replications": sorted(reps)}
+            "unit": spec["unit"], "replications": sorted(reps)}
+
+
+def rough_look(table: dict) -> str | None:
+    """``"rough look: N runs"`` when a cell of the table rests on fewer than
+    :data:`analysis.metrics.ROUGH_LOOK_RUNS` runs (N the fewest), else None."""
+    counts = [e["runs"] for e in table["entries"].values() if e["runs"] is not None]
+    if counts and min(counts) < ROUGH_LOOK_RUNS:
+        return f"rough look: {min(counts)} runs"
+    return None
+
+
+def title(table: dict) -> str:
+    """The table's title, with ``rough look: N runs`` when it is one."""
+    rough = rough_look(table)
+    return table["title"] + (f" - {rough}" if rough else "")
+
+
+def legend(table: dict) -> list[str]:
+    """What the brackets, the parentheses and the unit of a table's cells mean."""
+    paper_for = {e["paper_for"] for e in table["entries"].values() if e["runs"] is not None}
+    if paper_for <= {None}:
+        paper = "(paper X): the paper's value, same setup"
+    else:
+        paper = (f"(paper, S: X): the paper's value X for its setup S where this sweep's "
+                 f"differs (the paper: {PAPER_SETUP['runs']} runs x "
+                 f"{PAPER_SETUP['duration_s']:g} s, final window {PAPER_SETUP['window_s']:g} s)")
+    lines = [f"Each cell: ours [95 % interval: {table.get('interval', 'bootstrap over runs')}] "
+             f"{paper}; n/a [i]: not computed, note [i] says why.",
+             f"Unit: {table['unit']}." if table.get("unit") else ""]
+    rough = rough_look(table)
+    if rough:
+        lines.append(f"A {rough}: below {ROUGH_LOOK_RUNS} runs per cell the intervals are wide "
+                     "and rest on few runs (docs/MODEL.md §Metrics / Intervals).")
+    return [x for x in lines if x]
 
 
 def _cell_text(e: dict, fmt, notes: list) -> str:
@@ -122,6 +199,8 @@ def _cell_text(e: dict, fmt, notes: list) -> str:
         if e["lo"] is not None:
             ours += f" [{fmt(e['lo'])}, {fmt(e['hi'])}]"
     paper = "-" if e["paper"] is None else fmt(e["paper"])
+    if e.get("paper_for") and e["paper"] is not None:
+        return f"{ours} (paper, {e['paper_for']}: {paper})"
     return f"{ours} (paper {paper})"
 
 
@@ -148,10 +227,7 @@ def to_markdown(table: dict) -> str:
     fmt = table["fmt"]
     head = "| l \\ m | " + " | ".join(str(m) for m in table["cols"]) + " |"
     sep = "|---|" + "---|" * len(table["cols"])
-    lines = [f"### {table['title']}", "",
-             f"Ours with its 95 % interval ({table.get('interval', 'bootstrap over runs')}), "
-             "the paper's value in parentheses.",
-             "", head, sep]
+    lines = [f"### {title(table)}", "", *legend(table), "", head, sep]
     for l in table["rows"]:
         cells = [_cell_text(table["entries"][(l, m)], fmt, notes) for m in table["cols"]]
         lines.append(f"| {l} | " + " | ".join(cells) + " |")
@@ -186,7 +262,7 @@ def to_tex(table: dict) -> str:
     notes: list = []
     fmt = table["fmt"]
     cols = table["cols"]
-    lines = [f"% {table['title']}", r"\begin{tabular}{r" + "c" * len(cols) + "}", r"\toprule",
+    lines = [f"% {title(table)}", *(f"% {x}" for x in legend(table)), r"\begin{tabular}{r" + "c" * len(cols) + "}", r"\toprule",
              r"$l \backslash m$ & " + " & ".join(str(m) for m in cols) + r" \\", r"\midrule"]
     for l in table["rows"]:
         cells = [_tex_escape(_cell_text(table["entries"][(l, m)], fmt, notes)) for m in cols]
@@ -206,7 +282,7 @@ def to_terminal(table: dict) -> str:
         rows.append([str(l)] + [_cell_text(table["entries"][(l, m)], fmt, notes)
                                 for m in table["cols"]])
     widths = [max(len(r[i]) for r in rows) for i in range(len(rows[0]))]
-    out = [table["title"]]
+    out = [title(table), *legend(table)]
     for r in rows:
         out.append("  ".join(c.rjust(w) for c, w in zip(r, widths)))
     out.append(_runs_line(table))

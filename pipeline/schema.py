@@ -79,12 +79,18 @@ class RunnerParams(Params):
                              "e.g. runner.address=tcp://HOST:8786)")
 
 
+#: Fewest runs of a cell: the actual objective is the determinant of the 3x3 sample covariance
+#: of the errors across runs, which is singular for fewer than 4 runs. The schema's rule on
+#: ``runs`` and the metrics (analysis.metrics) use this one constant.
+MIN_RUNS = 4
+
+
 @dataclass(frozen=True)
 class JobParams(Params):
     """The top-level keys: how many runs, which seed, where the results go."""
 
-    runs: int = param(100, rules.at_least(2), doc="Monte Carlo runs per cell (a sample "
-                      "covariance across runs needs two)")
+    runs: int = param(100, rules.at_least(MIN_RUNS), doc="Monte Carlo runs per cell (the "
+                      f"3x3 sample covariance of the errors across runs needs {MIN_RUNS})")
     seed: int = param(0, rules.at_least(0), doc="root seed; run i owns the i-th child stream")
     out: str = param("results/single", doc="a single run's cell directory, or a sweep's root")
     experiment: str | None = param(None, doc="the experiment file that set this config")

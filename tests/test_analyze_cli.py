@@ -116,6 +116,7 @@ def test_sweep_end_to_end(sweep, tmp_path):
     m = json.loads((root / "l1_m3" / "metrics.json").read_text())
     assert [k for k in m if k in REQUIRED] == list(REQUIRED)  # in this order, new metrics between
     assert m["runs"] == 14 and m["runs_used"] == 12 and m["steps"] == 301
+    assert m["duration_s"] == 300.0
     assert m["runs_failed"] == 0
     bad = {p["file"]: p for p in m["damaged_files"]}
     assert set(bad) == {"run_0003.mcap", "run_0007.mcap"}
@@ -163,7 +164,12 @@ def test_sweep_end_to_end(sweep, tmp_path):
     assert [r["cell"] for r in summary] == ["l1_m3", "l2_m3"]
     assert summary[0]["runs_used"] == "12" and summary[1]["runs_used"] == "6"
     md = (root / "table2.md").read_text()
-    assert "(paper 2.89)" in md and "(paper 2.60)" in md and "not run" in md
+    # 12 and 6 runs of 300 s, window 100 s: not the paper's setup, and a rough look
+    assert "(paper, 100 runs x 500 s, window 200 s: 2.89)" in md and "not run" in md
+    assert "(paper 2.89)" not in md and "(paper 2.60)" not in md
+    assert md.startswith("### Table 2 - average objective (units of 1e-11), scenario 1 - "
+                         "rough look: 6 runs\n")
+    assert "[95 % interval: bootstrap, log-basic over runs]" in md and "km^4 rad^2" in md
     for name in ("table2", "table3"):
         for ext in ("md", "csv", "tex"):
             text = (root / f"{name}.{ext}").read_text()
@@ -171,6 +177,16 @@ def test_sweep_end_to_end(sweep, tmp_path):
     assert "Table 2" in res.stdout and "Table 3" in res.stdout
     for name in ("avg_objective.png", "decision_time.png", "table2_heatmap.png"):
         assert (root / name).stat().st_size > 5000
+    # the output ends with where the figures are and how to view a run
+    tail = res.stdout.rstrip().splitlines()[-3:]
+    assert tail[0] == "figures: " + ", ".join(
+        str(root / n) for n in ("avg_objective.png", "decision_time.png", "table2_heatmap.png",
+                                "table3_heatmap.png"))
+    assert tail[1] == ("figures of a cell: objective.png, trajectory.png, nees.png in each cell "
+                       f"directory, e.g. {root / 'l1_m3'}")
+    run = root / "l1_m3" / run_file_name(m["run_index"][0])
+    assert tail[2] == f"view a run: aoa-view {run} (without a display: add --save run.rrd)"
+    assert run.is_file()
     assert "[1/2]" in res.stderr and "[2/2]" in res.stderr
 
 

@@ -53,7 +53,7 @@ CASES = [
     # ranges
     (["planner.l=0"], "planner.l", "must be >= 1 (got 0)"),
     (["planner.m=1"], "planner.m", "must be >= 2 (got 1)"),
-    (["runs=1"], "runs", "must be >= 2 (got 1)"),
+    (["runs=3"], "runs", "must be >= 4 (got 3)"),
     (["seed=-1"], "seed", "must be >= 0"),
     (["scenario.T=0"], "scenario.T", "must be > 0 (got 0.0)"),
     (["scenario.V=-0.03"], "scenario.V", "must be > 0"),

@@ -190,7 +190,7 @@ def test_through_the_pipeline_config():
     from pipeline.build import build_planner
     from pipeline.schema import ConfigError, resolve
 
-    base = {"scenario": {"duration": 20.0, "window_s": 10.0}, "estimator": {}, "runs": 2,
+    base = {"scenario": {"duration": 20.0, "window_s": 10.0}, "estimator": {}, "runs": 4,
             "seed": 0, "out": "x", "runner": {}}
     planner = build_planner(resolve({**base, "planner": {"name": "cem", "samples": 10}}))
     assert isinstance(planner, CEM) and planner.params == CEMParams(samples=10)

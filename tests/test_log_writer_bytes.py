@@ -166,7 +166,7 @@ def simulated_cell(tmp_path_factory):
     cell = tmp_path_factory.mktemp("cell")
     config = resolve({"scenario": {"duration": 60.0, "window_s": 10.0},
                       "planner": {"name": "lsla", "l": 1, "m": 3}, "estimator": {},
-                      "runs": 3, "seed": 4, "out": str(cell),
+                      "runs": 4, "seed": 4, "out": str(cell),
                       "runner": {"workers": 1, "progress": "none"}})
     statuses = run_batch(config, str(cell), [0, 1, 2])
     assert [st["status"] for _, st in statuses] == ["ok"] * 3

@@ -26,7 +26,7 @@ from pipeline import precheck as P
 from pipeline import schema as S
 from pipeline.log_reader import read_run
 
-SHORT = ["scenario.duration=40", "scenario.window_s=20", "runs=2"]
+SHORT = ["scenario.duration=40", "scenario.window_s=20", "runs=4"]
 RUNS = [0, 1]
 LOOKAHEAD_PLANNERS = ("lsla", "rig", "tree", "cem")
 

@@ -174,8 +174,8 @@ def test_bootstrap_replicates_equal_direct_resampling():
 
 
 def test_bootstrap_interval_coverage():
-    """The log-basic interval of the average objective covers the true det about 95 % of
-    the time (the plain percentile interval covers about 88 % here; see log_basic_interval)."""
+    """The average objective's interval (log-basic about the plug-in value) covers the true
+    det about 95 % of the time at N = 100 runs (see objective_interval)."""
     rng = np.random.default_rng(4)
     N, K1, reps = 100, 8, 200
     Sigma = np.diag([1.0, 0.5, 0.2])
@@ -190,6 +190,81 @@ def test_bootstrap_interval_coverage():
         hits += lo <= truth_value <= hi
     coverage = hits / reps
     assert 0.89 <= coverage <= 0.99, coverage
+
+
+def test_interval_coverage_study_small():
+    """The fast version of ``python -m analysis.interval_coverage``: Gaussian errors with a
+    known covariance, correlated from step to step, at 10 and 30 runs. The interval
+    aoa-analyze reports contains its estimate every time and covers the true det near 95 %;
+    the log-basic interval centred at the estimate (the method before) misses its own
+    estimate in some cells at 10 runs and covers less."""
+    from analysis import interval_coverage as C
+
+    rows = C.study(runs=(10, 30), reps=60, window=20, models=C.MODELS[1:2], n_boot=300)
+    by = {(r["runs"], r["method"]): r for r in rows}
+    chosen = next(iter(C.METHODS))
+    for n in (10, 30):
+        r = by[n, chosen]
+        assert r["contains_estimate"] == 1.0 and 0.85 <= r["coverage"] <= 1.0, r
+    before = by[10, "log-basic about the estimate (before)"]
+    assert before["contains_estimate"] < 0.95 and before["coverage"] < by[10, chosen]["coverage"]
+    assert C.format_table(rows).count("\n") == len(rows) + 2
+
+
+def test_study_goes_through_the_metric_code():
+    """The study's intervals are those of the cell metric (avg_objective_interval, which
+    bootstrap() and so aoa-analyze call) on the same errors."""
+    from analysis import interval_coverage as C
+
+    rng = np.random.default_rng(7)
+    e = C.MODELS[1].draw(np.random.default_rng(7), 12, 15)
+    t = np.arange(15.0)
+    r = C.replicate(C.MODELS[1], 12, 15, rng, n_boot=200)
+    ci = M.avg_objective_interval(e, t, 14.5, n_boot=200)
+    assert r["intervals"][next(iter(C.METHODS))] == ci
+    br = M.bootstrap(e, t, 14.5, n_boot=200)
+    assert br.avg_objective_ci == ci
+
+
+def test_objective_interval_is_log_basic_about_the_plug_in_value():
+    """Closed form: ((N-1)/N)^3 times the interval centred at the estimate, extended to the
+    estimate when it lies outside; the estimate is always inside."""
+    rng = np.random.default_rng(9)
+    for n, shift in ((10, 0.0), (10, -1.5), (30, -0.3), (100, 0.2), (100, -3.0)):
+        reps = np.exp(rng.normal(shift, 0.2, size=500))
+        est = 1.0
+        qlo, qhi = np.percentile(np.log(reps), [2.5, 97.5])
+        c3 = ((n - 1) / n) ** 3
+        lo, hi = M.objective_interval(reps, est, n)
+        assert lo == pytest.approx(min(est, c3 * np.exp(-qhi)), rel=1e-12)
+        assert hi == pytest.approx(max(est, c3 * np.exp(-qlo)), rel=1e-12)
+        assert lo <= est <= hi
+        old = M.log_basic_interval(reps, est)
+        assert old == pytest.approx((np.exp(-qhi), np.exp(-qlo)), rel=1e-12)
+    # replicates far below the estimate (a resample's det is biased low): the interval
+    # centred at the estimate lies above it, the plug-in-centred one does not
+    reps = np.exp(rng.normal(np.log(0.5), 0.05, size=1000))
+    assert M.log_basic_interval(reps, 1.0)[0] > 1.0
+    assert M.objective_interval(reps, 1.0, 10)[0] <= 1.0
+    assert np.isnan(M.objective_interval(reps, float("nan"), 10)).all()
+
+
+def test_the_minimum_runs_is_the_schemas():
+    from pipeline.schema import MIN_RUNS, ConfigError, resolve
+
+    base = {"scenario": {"duration": 20.0, "window_s": 10.0}, "planner": {"name": "straight"},
+            "estimator": {}, "seed": 0, "out": "x", "runner": {}}
+    assert M.MIN_RUNS_FOR_A == MIN_RUNS == 4
+    assert resolve({**base, "runs": MIN_RUNS})["runs"] == MIN_RUNS
+    with pytest.raises(ConfigError, match=rf"^runs: must be >= {MIN_RUNS} \(got {MIN_RUNS - 1}\)$"):
+        resolve({**base, "runs": MIN_RUNS - 1})
+    rng = np.random.default_rng(1)
+    e = rng.normal(size=(MIN_RUNS - 1, 5, 3))
+    t = np.arange(5.0)
+    cm = M.summarize(t, np.zeros_like(e), -e, np.broadcast_to(np.eye(3), e.shape + (3,)),
+                     window_s=2.0, n_boot=0)
+    assert cm.missing["avg_objective"] == (f"needs >= {MIN_RUNS} complete runs for a 3x3 "
+                                           f"sample covariance, have {MIN_RUNS - 1}")
 
 
 def test_nees_matches_loop_and_consistent_filter_in_band():

@@ -81,21 +81,21 @@ def wait_for_ok_runs(proc, cell: Path, n: int, timeout: float = 120) -> None:
 
 def test_multirun_sweep_writes_complete_cells(tmp_path):
     out = tmp_path / "sweep"
-    res = aoa_run("-m", *TINY, "runs=3", "planner.m=3,5", "runner.workers=2",
+    res = aoa_run("-m", *TINY, "runs=4", "planner.m=3,5", "runner.workers=2",
                   "runner.batch_size=2", "runner.progress=log", f"out={out}", cwd=tmp_path)
     assert res.returncode == 0, res.stderr
     names = {m: f"planner.l=1,planner.m={m},scenario.duration=20,scenario.window_s=10"
              for m in (3, 5)}
     assert sorted(p.name for p in out.iterdir()) == sorted([*names.values(), "multirun.yaml"])
     summaries = [line for line in res.stdout.splitlines() if line.startswith("aoa-run: cell ")]
-    assert len(summaries) == 2 and all("3/3 runs ok, 0 failed" in s for s in summaries)
-    assert "sweep 6/6 runs" in res.stderr  # stderr is no terminal: plain progress lines
+    assert len(summaries) == 2 and all("4/4 runs ok, 0 failed" in s for s in summaries)
+    assert "sweep 8/8 runs" in res.stderr  # stderr is no terminal: plain progress lines
 
     logs = {}
     for m, name in names.items():
         cell = out / name
         assert sorted(p.name for p in cell.iterdir()) == ["cell.json"] + [run_file_name(r)
-                                                                          for r in range(3)]
+                                                                          for r in range(4)]
         rec = record(cell)
         cfg = rec["config"]
         assert rec["format"] == CELL_FORMAT
@@ -103,9 +103,9 @@ def test_multirun_sweep_writes_complete_cells(tmp_path):
                                   "branch": "all", "predict_beacons": False,
                                   "lookahead_ukf": {"alpha": None, "beta": None, "kappa": None,
                                                     "redraw": None}}
-        assert cfg["scenario"]["duration"] == 20 and cfg["runs"] == 3 and cfg["out"] == str(out)
+        assert cfg["scenario"]["duration"] == 20 and cfg["runs"] == 4 and cfg["out"] == str(out)
         assert rec["config_hash"] == config_hash(cfg)
-        assert (rec["seed"], rec["runs"]) == (0, 3)
+        assert (rec["seed"], rec["runs"]) == (0, 4)
         assert f"planner.m={m}" in rec["overrides"]
         assert rec["versions"] == {"python": ".".join(map(str, sys.version_info[:3])),
                                    **{p: version(p) for p in ("numpy", "scipy", "hydra-core",
@@ -114,11 +114,11 @@ def test_multirun_sweep_writes_complete_cells(tmp_path):
         assert rec["started"] <= rec["finished"]
         assert {r: {k: st[k] for k in ("status", "file", "error")}
                 for r, st in rec["runs_status"].items()} == {
-            str(r): {"status": "ok", "file": run_file_name(r), "error": None} for r in range(3)}
+            str(r): {"status": "ok", "file": run_file_name(r), "error": None} for r in range(4)}
 
         s = cfg["scenario"]
         turn_rates = np.linspace(-s["omega_max"], s["omega_max"], m)
-        for r in range(3):
+        for r in range(4):
             path = cell / run_file_name(r)
             log = read_run(path)
             logs[m, r] = log
@@ -204,12 +204,12 @@ def test_a_batch_that_kills_dask_workers_fails_alone(tmp_path, monkeypatch):
     with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
                                   host="127.0.0.1", dashboard_address=None,
                                   silence_logs=50) as cluster:
-        res = aoa_run(*TINY, "planner.m=3", "runs=3", "runner=dask",
+        res = aoa_run(*TINY, "planner.m=3", "runs=4", "runner=dask",
                       f"runner.address={cluster.scheduler_address}", "runner.batch_size=1",
                       f"out={tmp_path / 'c'}", cwd=tmp_path)  # aoa-run itself: no fault set
     assert res.returncode == 3, res.stderr
     status = record(tmp_path / "c")["runs_status"]
-    assert [status[str(r)]["status"] for r in range(3)] == ["ok", "failed", "ok"]
+    assert [status[str(r)]["status"] for r in range(4)] == ["ok", "failed", "ok", "ok"]
     # the scheduler retried the task on other workers before giving up
     assert status["1"]["error"].startswith("batch of run 1 lost: KilledWorker: ")
 
@@ -315,10 +315,10 @@ def test_failed_runs_are_reported_and_redone(tmp_path):
 
 def test_another_config_in_the_same_directory_is_refused(tmp_path):
     out = tmp_path / "c"
-    res = aoa_run(*TINY, "planner.m=3", "runs=2", f"out={out}", cwd=tmp_path)
+    res = aoa_run(*TINY, "planner.m=3", "runs=4", f"out={out}", cwd=tmp_path)
     assert res.returncode == 0, res.stderr
     snapshot = {p.name: identity(p) for p in out.iterdir()}
-    res = aoa_run(*TINY, "planner.m=5", "runs=2", f"out={out}", cwd=tmp_path)
+    res = aoa_run(*TINY, "planner.m=5", "runs=4", f"out={out}", cwd=tmp_path)
     assert res.returncode == 2
     lines = res.stderr.strip().splitlines()
     assert len(lines) == 1 and lines[0].startswith(f"aoa-run: error: {out}: holds runs of a "
@@ -327,7 +327,7 @@ def test_another_config_in_the_same_directory_is_refused(tmp_path):
 
 
 @pytest.mark.parametrize("args, line", [
-    (["runs=1"], "aoa-run: error: runs: must be >= 2 (got 1)"),
+    (["runs=3"], "aoa-run: error: runs: must be >= 4 (got 3)"),
     (["runner=dask"], "aoa-run: error: runner.address: required for runner=dask"),
 ])
 def test_an_invalid_config_is_one_line_and_writes_nothing(tmp_path, args, line):

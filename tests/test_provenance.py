@@ -101,7 +101,7 @@ def test_git_state_of_this_checkout_and_of_a_copy(tmp_path):
 
 def test_dry_run_lists_cells_and_writes_nothing(tmp_path):
     out = tmp_path / "sweep"
-    sweep = ["-m", *ARGS, "planner.m=3,4", "runs=3", f"out={out}"]
+    sweep = ["-m", *ARGS, "planner.m=3,4", "runs=5", f"out={out}"]
     res = aoa_run("--dry-run", *sweep, cwd=tmp_path)
     assert res.returncode == 0, res.stderr
     assert os.listdir(tmp_path) == []  # not even the sweep directory
@@ -109,47 +109,47 @@ def test_dry_run_lists_cells_and_writes_nothing(tmp_path):
              for m in (3, 4)}
     hashes = {m: config_hash(c.config)[:12] for m, c in zip((3, 4), precheck_cells(sweep))}
     assert res.stdout.splitlines() == [
-        f"{cells[3]}: config {hashes[3]}, 0 kept, 3 to compute",
-        f"{cells[4]}: config {hashes[4]}, 0 kept, 3 to compute",
-        "aoa-run: dry run: 2 cells, 0 runs kept, 6 to compute; nothing written"]
+        f"{cells[3]}: config {hashes[3]}, 0 kept, 5 to compute",
+        f"{cells[4]}: config {hashes[4]}, 0 kept, 5 to compute",
+        "aoa-run: dry run: 2 cells, 0 runs kept, 10 to compute; nothing written"]
 
-    # half done: 2 of 3 runs, then one file damaged, one stale .part
-    res = aoa_run(*sweep[:-2], "runs=2", f"out={out}", cwd=tmp_path)
+    # nearly done: 4 of 5 runs, then one file damaged, one stale .part
+    res = aoa_run(*sweep[:-2], "runs=4", f"out={out}", cwd=tmp_path)
     assert res.returncode == 0, res.stderr
     for m in (3, 4):
         assert record(cells[m])["config_hash"][:12] == hashes[m]
     damaged = cells[4] / run_file_name(1)
     damaged.write_bytes(damaged.read_bytes()[:200])
-    (cells[4] / "run_0002.mcap.part").write_bytes(b"\x89MCAP0\r\n partial")
+    (cells[4] / "run_0004.mcap.part").write_bytes(b"\x89MCAP0\r\n partial")
     before = tree(out)
     res = aoa_run("--dry-run", *sweep, cwd=tmp_path)
     assert res.returncode == 0, res.stderr
     assert res.stdout.splitlines() == [
-        f"{cells[3]}: config {hashes[3]}, 2 kept, 1 to compute",
-        f"{cells[4]}: config {hashes[4]}, 1 kept, 2 to compute",
-        "aoa-run: dry run: 2 cells, 3 runs kept, 3 to compute; nothing written"]
+        f"{cells[3]}: config {hashes[3]}, 4 kept, 1 to compute",
+        f"{cells[4]}: config {hashes[4]}, 3 kept, 2 to compute",
+        "aoa-run: dry run: 2 cells, 7 runs kept, 3 to compute; nothing written"]
     assert tree(out) == before  # nothing written, nothing removed (the .part stays)
 
     # the run does what the dry run said
     res = aoa_run(*sweep, cwd=tmp_path)
     assert res.returncode == 0, res.stderr
-    assert "3/3 runs ok, 0 failed (2 kept, 1 computed)" in res.stdout
-    assert "3/3 runs ok, 0 failed (1 kept, 2 computed)" in res.stdout
+    assert "5/5 runs ok, 0 failed (4 kept, 1 computed)" in res.stdout
+    assert "5/5 runs ok, 0 failed (3 kept, 2 computed)" in res.stdout
 
     # a bad config: exit 2, one line, as without --dry-run
     res = aoa_run("--dry-run", "-m", *ARGS, "planner.m=3,4", "runs=1", f"out={out}",
                   cwd=tmp_path)
     assert res.returncode == 2 and res.stdout == ""
-    assert res.stderr.strip().splitlines() == ["aoa-run: error: runs: must be >= 2 (got 1)"]
+    assert res.stderr.strip().splitlines() == ["aoa-run: error: runs: must be >= 4 (got 1)"]
 
 
 # --------------------------------------------------------- other code: refused, --recompute
 
 def test_a_cell_of_other_code_is_refused_unless_recomputed(tmp_path):
     out = tmp_path / "c"
-    res = aoa_run(*ARGS, "runs=2", f"out={out}", cwd=tmp_path)
+    res = aoa_run(*ARGS, "runs=4", f"out={out}", cwd=tmp_path)
     assert res.returncode == 0, res.stderr
-    reference = {r: read_run(out / run_file_name(r)) for r in range(2)}
+    reference = {r: read_run(out / run_file_name(r)) for r in range(4)}
     rec = record(out)
     old = dict(rec["code"], code_hash="cd" * 32, git_commit="0123456789" * 4, git_dirty=False)
     rec["code"] = old
@@ -157,7 +157,7 @@ def test_a_cell_of_other_code_is_refused_unless_recomputed(tmp_path):
     before = tree(out)
 
     for extra in ([], ["--dry-run"]):
-        res = aoa_run(*extra, *ARGS, "runs=3", f"out={out}", cwd=tmp_path)
+        res = aoa_run(*extra, *ARGS, "runs=5", f"out={out}", cwd=tmp_path)
         assert res.returncode == 2 and res.stdout == ""
         (line,) = res.stderr.strip().splitlines()
         assert line.startswith(f"aoa-run: error: {out}: computed by {short(old)}, this is "
@@ -166,19 +166,19 @@ def test_a_cell_of_other_code_is_refused_unless_recomputed(tmp_path):
                              "... computes it again from scratch)")
         assert tree(out) == before
 
-    res = aoa_run("--dry-run", "--recompute", *ARGS, "runs=3", f"out={out}", cwd=tmp_path)
+    res = aoa_run("--dry-run", "--recompute", *ARGS, "runs=5", f"out={out}", cwd=tmp_path)
     assert res.returncode == 0, res.stderr
     assert res.stdout.splitlines()[0].endswith(
-        "0 kept, 3 to compute (runs of other code: recomputed from scratch)")
+        "0 kept, 5 to compute (runs of other code: recomputed from scratch)")
     assert tree(out) == before
 
-    res = aoa_run(*ARGS, "runs=3", f"out={out}", "--recompute", cwd=tmp_path)
+    res = aoa_run(*ARGS, "runs=5", f"out={out}", "--recompute", cwd=tmp_path)
     assert res.returncode == 0, res.stderr
-    assert f"aoa-run: --recompute: {out}: removed 3 files of other code" in res.stdout
-    assert "3/3 runs ok, 0 failed (0 kept, 3 computed)" in res.stdout
+    assert f"aoa-run: --recompute: {out}: removed 5 files of other code" in res.stdout
+    assert "5/5 runs ok, 0 failed (0 kept, 5 computed)" in res.stdout
     rec = record(out)
     assert rec["code"]["code_hash"] == code_hash() and len(rec["sessions"]) == 1
-    for r in range(2):
+    for r in range(4):
         assert step_messages_equal(read_run(out / run_file_name(r)), reference[r])
         assert read_run(out / run_file_name(r)).code == rec["code"]
 

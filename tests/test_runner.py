@@ -213,48 +213,48 @@ def test_resume_keeps_complete_runs_and_redoes_the_rest(tmp_path, session):
 
 def test_more_runs_extend_the_cell_fewer_runs_keep_it(tmp_path, session):
     cell = tmp_path / "cell"
-    run_cell(make_config(tmp_path, runs=3), cell, session=session)
-    before = {r: identity(cell / run_file_name(r)) for r in range(3)}
-    result = run_cell(make_config(tmp_path, runs=6), cell, session=session)
-    assert (result.ok, result.kept, result.computed) == (6, 3, 3)
-    assert all(identity(cell / run_file_name(r)) == before[r] for r in range(3))
-    assert record(cell)["runs"] == 6
+    run_cell(make_config(tmp_path, runs=4), cell, session=session)
+    before = {r: identity(cell / run_file_name(r)) for r in range(4)}
+    result = run_cell(make_config(tmp_path, runs=7), cell, session=session)
+    assert (result.ok, result.kept, result.computed) == (7, 4, 3)
+    assert all(identity(cell / run_file_name(r)) == before[r] for r in range(4))
+    assert record(cell)["runs"] == 7
 
-    # a smaller `runs` computes nothing and deletes nothing: the record keeps all six
-    result = run_cell(make_config(tmp_path, runs=2), cell, session=session)
-    assert (result.ok, result.kept, result.computed) == (2, 2, 0)
+    # a smaller `runs` computes nothing and deletes nothing: the record keeps all seven
+    result = run_cell(make_config(tmp_path, runs=5), cell, session=session)
+    assert (result.ok, result.kept, result.computed) == (5, 5, 0)
     rec = record(cell)
-    assert rec["runs"] == 6 and sorted(rec["runs_status"], key=int) == [str(r) for r in range(6)]
-    assert len(list(cell.glob("run_*.mcap"))) == 6
+    assert rec["runs"] == 7 and sorted(rec["runs_status"], key=int) == [str(r) for r in range(7)]
+    assert len(list(cell.glob("run_*.mcap"))) == 7
 
 
 def test_a_directory_of_another_config_is_refused_untouched(tmp_path, session):
     cell = tmp_path / "cell"
-    run_cell(make_config(tmp_path, runs=2), cell, session=session)
+    run_cell(make_config(tmp_path, runs=4), cell, session=session)
     snapshot = {p.name: identity(p) for p in cell.iterdir()}
-    other = make_config(tmp_path, runs=2, planner={"name": "lsla", "l": 1, "m": 5})
+    other = make_config(tmp_path, runs=4, planner={"name": "lsla", "l": 1, "m": 5})
     with pytest.raises(CellConflict, match="holds runs of a different configuration"):
         run_cell(other, cell, session=session)
     assert {p.name: identity(p) for p in cell.iterdir()} == snapshot
 
     # the runner settings, runs and out are not part of the identity of the results
-    same = make_config(tmp_path / "elsewhere", runs=2, workers=1, batch_size=5)
-    assert run_cell(same, cell, session=session).kept == 2
+    same = make_config(tmp_path / "elsewhere", runs=4, workers=1, batch_size=5)
+    assert run_cell(same, cell, session=session).kept == 4
 
     orphan = tmp_path / "orphan"
     orphan.mkdir()
     (orphan / run_file_name(0)).write_bytes((cell / run_file_name(0)).read_bytes())
     with pytest.raises(CellConflict, match="no cell.json"):
-        run_cell(make_config(tmp_path, runs=2), orphan, session=session)
+        run_cell(make_config(tmp_path, runs=4), orphan, session=session)
     (orphan / "cell.json").write_text("{not json")
     with pytest.raises(CellConflict, match="unreadable"):
-        run_cell(make_config(tmp_path, runs=2), orphan, session=session)
+        run_cell(make_config(tmp_path, runs=4), orphan, session=session)
 
 
 def test_a_cell_of_other_code_is_refused_untouched(tmp_path, session):
-    cfg = make_config(tmp_path, runs=3)
+    cfg = make_config(tmp_path, runs=5)
     cell = tmp_path / "cell"
-    run_cell(make_config(tmp_path, runs=2), cell, session=session)
+    run_cell(make_config(tmp_path, runs=4), cell, session=session)
     rec = record(cell)
     rec["code"] = dict(rec["code"], code_hash="ab" * 32, git_commit=None)
     write_json_atomic(cell / "cell.json", rec)

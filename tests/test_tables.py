@@ -16,7 +16,7 @@ def _rows(skip=(), missing=()):
             if (l, m) in skip:
                 continue
             r = {"scenario": "s1", "planner": "lsla", "l": l, "m": m, "branch": "all",
-                 "runs": 100, "runs_used": 100,
+                 "runs": 100, "runs_used": 100, "duration_s": 500.0, "window_s": 200.0,
                  "avg_objective": (l + m / 10) * 1e-11,
                  "avg_objective_ci": [(l + m / 10 - 0.2) * 1e-11, (l + m / 10 + 0.3) * 1e-11],
                  "settling_time_s": 100.0 + 10 * l + m, "settling_time_ci": [90.0, 140.0],
@@ -103,3 +103,47 @@ def test_extra_grid_values_add_rows():
     assert tab["rows"] == [1, 2, 3, 4, 5]
     assert tab["entries"][(5, 3)]["paper"] is None
     assert "(paper -)" in T.to_markdown(tab)
+
+
+def test_legend_explains_brackets_parentheses_and_unit():
+    tab = T.build_table(T.table23_cells(_rows()), "table2")
+    term = T.to_terminal(tab).splitlines()
+    assert term[0] == "Table 2 - average objective (units of 1e-11), scenario 1"
+    assert term[1] == ("Each cell: ours [95 % interval: bootstrap, log-basic over runs] "
+                       "(paper X): the paper's value, same setup; n/a [i]: not computed, "
+                       "note [i] says why.")
+    assert term[2].startswith("Unit: 1e-11 km^4 rad^2 (det of the covariance of the errors")
+    assert "rough look" not in T.to_terminal(tab)
+    md3 = T.to_markdown(T.build_table(T.table23_cells(_rows()), "table3"))
+    assert "[95 % interval: delete-d jackknife over runs]" in md3 and "Unit: seconds" in md3
+
+
+@pytest.mark.parametrize("change, label", [
+    ({"runs": 10, "runs_used": 10}, "100 runs"),
+    ({"duration_s": 1000.0}, "500 s"),
+    ({"runs": 10, "runs_used": 10, "duration_s": 1000.0}, "100 runs x 500 s"),
+    ({"window_s": 100.0}, "window 200 s"),
+    ({"runs": 30, "runs_used": 30, "window_s": 100.0}, "100 runs, window 200 s"),
+    ({"duration_s": None}, "500 s"),  # a metrics.json that does not say: not the paper's
+])
+def test_paper_value_says_which_setup_it_is_for(change, label):
+    rows = [dict(r, **change) for r in _rows()]
+    assert T.paper_setup_difference(rows[0]) == label
+    tab = T.build_table(T.table23_cells(rows), "table2")
+    for text in (T.to_markdown(tab), T.to_terminal(tab), T.to_tex(tab)):
+        assert "(paper 2.89)" not in text and f"(paper, {label}: 2.89)" in text
+        assert "for its setup S where this sweep's differs (the paper: 100 runs x 500 s, " \
+               "final window 200 s)" in text
+    assert T.paper_setup_difference(_rows()[0]) is None
+
+
+def test_rough_look_below_the_stated_runs():
+    from analysis.metrics import ROUGH_LOOK_RUNS
+
+    rows = _rows()
+    rows[3]["runs_used"] = ROUGH_LOOK_RUNS - 1
+    tab = T.build_table(T.table23_cells(rows), "table3")
+    for text in (T.to_markdown(tab), T.to_terminal(tab), T.to_tex(tab)):
+        assert f"scenario 1 - rough look: {ROUGH_LOOK_RUNS - 1} runs" in text.splitlines()[0]
+    rows[3]["runs_used"] = ROUGH_LOOK_RUNS
+    assert "rough look" not in T.to_terminal(T.build_table(T.table23_cells(rows), "table3"))

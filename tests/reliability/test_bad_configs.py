@@ -228,11 +228,11 @@ def test_aoa_run_refuses_with_one_line_and_writes_nothing(tmp_path, cases, lines
 def test_aoa_run_runs_a_drawn_valid_config(tmp_path, cases):
     with cases("aoa-run with valid drawn values (d_min, q, beta, kappa, P0)"):
         out = tmp_path / "cell"
-        res = aoa_run(*TINY, "runs=2", "scenario.d_min=0.0", "scenario.q=[0,1e-4,0]",
+        res = aoa_run(*TINY, "runs=4", "scenario.d_min=0.0", "scenario.q=[0,1e-4,0]",
                       "estimator.beta=0.0", "estimator.kappa=1", "scenario.P0=[1e-6,1e3,2]",
                       "runner.workers=1", "runner.progress=none", f"out={out}", cwd=tmp_path)
         assert res.returncode == 0, res.stderr
-        assert "2/2 runs ok, 0 failed" in res.stdout
+        assert "4/4 runs ok, 0 failed" in res.stdout
 
 
 @pytest.mark.soak

@@ -214,7 +214,7 @@ def test_a_foreign_file_is_named(tmp_path, base, shared_session, oracle, cases):
     from pipeline.runner import run_cell
 
     other = tmp_path / "other"
-    run_cell(resolved_config(other, runs=3, duration=150.0, window_s=50.0,
+    run_cell(resolved_config(other, runs=4, duration=150.0, window_s=50.0,
                              planner={"name": "lsla", "l": 1, "m": 4}), other,
              session=shared_session)
     with cases("run_0002.mcap replaced by run 2 of an m=4 cell"):

@@ -249,7 +249,7 @@ def test_aoa_run_refuses_code_in_configs_and_calls_nothing(tmp_path, cases):
                                       f"+hydra.callbacks.evil.file={pwned}",
                                       "+hydra.callbacks.evil.mode=w"])):
         with cases(f"aoa-run with a hydra callback _target_ in a {label}"):
-            res = aoa_run(*argv, *TINY, "runs=2", f"out={tmp_path / 'never'}", cwd=cwd, timeout=120)
+            res = aoa_run(*argv, *TINY, "runs=4", f"out={tmp_path / 'never'}", cwd=cwd, timeout=120)
             assert res.returncode == 2, res.stderr
             line, = res.stderr.strip().splitlines()
             assert line.startswith("aoa-run: error: hydra.callbacks.evil._target_: "), line
