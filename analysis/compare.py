@@ -66,7 +66,9 @@ def matched_runs(a, b):
 
 
 def _ratio_interval(estimate, replicates):
-    """Log-basic interval of a positive ratio from its bootstrap replicates."""
+    """Log-basic interval of a positive ratio from its bootstrap replicates. Centred at the
+    estimate: the plug-in factor ``((N - 1) / N)^3`` of :func:`analysis.metrics.objective_interval`
+    is the same in both cells of the N paired runs and cancels in their ratio."""
     return M.log_basic_interval(replicates, estimate, LEVEL)
 
 

@@ -90,7 +90,7 @@ def cell_metrics(tr, window_s: float) -> dict:
         "avg_objective": avg,
         # percentile interval, as in the first measurement (bench/results/estimators*.json)
         "avg_objective_ci95": [float(v) for v in np.percentile(boot[np.isfinite(boot)], [2.5, 97.5])],
-        "avg_objective_ci95_log_basic": list(A.log_basic_interval(boot, avg)),
+        "avg_objective_ci95_log_basic": list(A.objective_interval(boot, avg, int(n))),
     }
     if keep.sum() >= A.MIN_RUNS_FOR_A and div.any():
         out["avg_objective_without_divergent"] = float(A.window_mean(A.actual_objective(e[keep]), t, window_s))

@@ -314,6 +314,7 @@ def test_a_registered_metric_reaches_every_output(tmp_path, extra_metric, capsys
                "l2_m3": make_cell(root / "l2_m3", runs=5, K=60, l=2, m=3)}
     assert main([str(root), "--no-figures", "--bootstrap", "0"]) == 0
     err = capsys.readouterr().err
+    assert "6/6 runs (rough look), " in err and "5/5 runs (rough look), " in err
     summary = {r["cell"]: r for r in csv.DictReader(open(root / "summary.csv"))}
     for cell, arrays in written.items():
         # oracle: the written arrays, one loop over runs
@@ -330,8 +331,17 @@ def test_a_registered_metric_reaches_every_output(tmp_path, extra_metric, capsys
     assert header.index(key) == header.index(last_main) + 1
     # the single-cell listing shows it with its unit
     assert main([str(root / "l1_m3"), "--no-figures", "--bootstrap", "0"]) == 0
-    line = [s for s in capsys.readouterr().out.splitlines() if s.split()[:1] == [key]]
+    out = capsys.readouterr().out.splitlines()
+    line = [s for s in out if s.split()[:1] == [key]]
     assert len(line) == 1 and line[0].endswith(" km")
+    # 6 runs: a rough look; the listing ends with the brackets, the figures and aoa-view
+    assert out[-4:] == [
+        f"  rough look: 6 runs (below {M.ROUGH_LOOK_RUNS} the intervals are wide and rest on "
+        "few runs)",
+        "  [lo, hi]: 95 % interval over runs (docs/MODEL.md §Metrics / Intervals)",
+        "figures: none (--no-figures)",
+        f"view a run: aoa-view {root / 'l1_m3' / 'run_0000.mcap'} (without a display: add "
+        "--save run.rrd)"]
     assert f"{key} [km] (+-0.001): RMS position error" in build_parser().format_help()
 
     # make check compares it: identical on the same data, else within its tolerance
