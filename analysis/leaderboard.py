@@ -484,9 +484,11 @@ def render(board: Board, doc: Path, figures: dict, experiments, overrides, machi
                                              (e.metrics or {}).get("avg_objective") or 0.0))
         runs = sorted({int(e.config["runs"]) for e in rows})
         window = sorted({default_window_s(e.config) for e in rows})
+        rough = (f" A rough look: {runs[0]} runs (below {M.ROUGH_LOOK_RUNS} runs per cell the "
+                 "intervals are wide and rest on few runs)." if runs[0] < M.ROUGH_LOOK_RUNS else "")
         lines += ["", f"## Scenario {s}", "",
                   f"{', '.join(map(str, runs))} runs per cell, final window "
-                  f"{', '.join(f'{w:g}' for w in window)} s.", ""]
+                  f"{', '.join(f'{w:g}' for w in window)} s.{rough}", ""]
         lines.append("| " + " | ".join(HEADER) + " |")
         lines.append("|" + "---|" * len(HEADER))
         for e in ranked:

@@ -157,6 +157,16 @@ def test_header_states_wall_time_code_and_machine(tiny):
     assert "aoa-run -m experiment=leaderboard runs=10 scenario=s1,s4" in head
 
 
+def test_a_section_of_few_runs_says_it_is_a_rough_look(tiny):
+    from analysis.metrics import ROUGH_LOOK_RUNS
+
+    assert 10 < ROUGH_LOOK_RUNS
+    for s in SCENARIOS:
+        assert ("10 runs per cell, final window 10 s. A rough look: 10 runs (below "
+                f"{ROUGH_LOOK_RUNS} runs per cell the intervals are wide and rest on few "
+                "runs).") in section(tiny["text"], s)
+
+
 def test_one_figure_per_scenario(tiny):
     for s in SCENARIOS:
         png = tiny["figs"] / f"leaderboard_{s}.png"
