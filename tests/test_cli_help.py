@@ -260,18 +260,18 @@ def test_an_unknown_key_names_the_nearest_valid_keys(tmp_path, monkeypatch, caps
     monkeypatch.chdir(tmp_path)
     monkeypatch.delenv("HYDRA_FULL_ERROR", raising=False)
     out = tmp_path / "never"
-    assert main([*args, "runs=2", f"out={out}"]) == 2
+    assert main([*args, "runs=4", f"out={out}"]) == 2
     captured = capsys.readouterr()
     assert captured.err.strip().splitlines() == [f"aoa-run: error: {line}"]
     assert captured.out == "" and os.listdir(tmp_path) == []
     if fixed is not None:  # the suggested key is valid: the command with it passes
-        assert main([*fixed, "runs=2", f"out={out}", "--dry-run"]) == 0, capsys.readouterr().err
+        assert main([*fixed, "runs=4", f"out={out}", "--dry-run"]) == 0, capsys.readouterr().err
         assert os.listdir(tmp_path) == []
 
 
 def test_the_unknown_key_of_the_console_script_keeps_its_one_line_error(tmp_path):
     out = tmp_path / "never"
-    res = aoa_run("planner.ll=3", "runs=2", f"out={out}", cwd=tmp_path)
+    res = aoa_run("planner.ll=3", "runs=4", f"out={out}", cwd=tmp_path)
     assert res.returncode == 2
     assert res.stderr.strip().splitlines() == [
         "aoa-run: error: planner.ll: unknown key; did you mean planner.l?"]
@@ -283,7 +283,7 @@ def test_the_unknown_key_of_the_console_script_keeps_its_one_line_error(tmp_path
 
 
 def test_an_experiments_sweep_without_m_is_refused_with_the_fix(tmp_path):
-    res = aoa_run("experiment=fig6", "runs=2", cwd=tmp_path)
+    res = aoa_run("experiment=fig6", "runs=4", cwd=tmp_path)
     assert res.returncode == 2
     (line,) = res.stderr.strip().splitlines()
     assert line == ("aoa-run: error: experiment: experiment=fig6 declares a sweep "
@@ -291,12 +291,12 @@ def test_an_experiments_sweep_without_m_is_refused_with_the_fix(tmp_path):
                     "those keys to one value")
     assert os.listdir(tmp_path) == []
     # with -m it runs whole: both cells (a dry run names them)
-    res = aoa_run("-m", "experiment=fig6", "runs=2", "--dry-run", cwd=tmp_path)
+    res = aoa_run("-m", "experiment=fig6", "runs=4", "--dry-run", cwd=tmp_path)
     assert res.returncode == 0, res.stderr
     cells = [l.split(":")[0] for l in res.stdout.splitlines() if ": config " in l]
     assert cells == ["results/fig6/planner=lsla", "results/fig6/planner=rig"]
     # a command line that sets the swept key is one cell, as asked
-    res = aoa_run("experiment=fig6", "planner=rig", "runs=2", "--dry-run", cwd=tmp_path)
+    res = aoa_run("experiment=fig6", "planner=rig", "runs=4", "--dry-run", cwd=tmp_path)
     assert res.returncode == 0, res.stderr
     assert [l.split(":")[0] for l in res.stdout.splitlines() if ": config " in l] == ["results/fig6"]
     assert os.listdir(tmp_path) == []
