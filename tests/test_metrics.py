@@ -525,6 +525,6 @@ def test_bootstrap_replicates_of_some_steps_are_those_of_all_steps():
         assert part.tobytes() == np.ascontiguousarray(full[:, mask]).tobytes()
     res = M.bootstrap(e, t, 12.0, n_boot=300, seed=3)
     est = M.window_mean(M.actual_objective(e), t, 12.0)
-    want = M.log_basic_interval(M.window_mean(M.bootstrap_objective(e, n_boot=300, seed=3),
-                                              t, 12.0), est)
+    want = M.objective_interval(M.window_mean(M.bootstrap_objective(e, n_boot=300, seed=3),
+                                              t, 12.0), est, 40)
     assert res.avg_objective_ci == want
