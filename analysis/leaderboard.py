@@ -141,8 +141,8 @@ def _read(entry: Entry) -> None:
 def objective_curve(cell, n_boot: int = M.DEFAULT_BOOTSTRAP, seed: int = M.DEFAULT_SEED) -> dict:
     """A_k of a loaded cell with a pointwise 95 % interval: {t, A, lo, hi} (K+1,) each.
 
-    The interval at step k is the log-basic bootstrap interval
-    (:func:`analysis.metrics.log_basic_interval`) of A_k from the replicates of
+    The interval at step k is the bootstrap interval of the average objective's method
+    (:func:`analysis.metrics.objective_interval`) of A_k from the replicates of
     :func:`analysis.metrics.bootstrap_objective` (the resamples behind the cell's
     ``avg_objective_ci``); NaN where A_k is undefined.
     """
@@ -156,7 +156,7 @@ def objective_curve(cell, n_boot: int = M.DEFAULT_BOOTSTRAP, seed: int = M.DEFAU
     reps = M.bootstrap_objective(e, n_boot=n_boot, seed=seed)
     lo, hi = np.full(K1, np.nan), np.full(K1, np.nan)
     for k in range(K1):
-        lo[k], hi[k] = M.log_basic_interval(reps[:, k], A[k])
+        lo[k], hi[k] = M.objective_interval(reps[:, k], A[k], cell.n_runs)
     return {"t": cell.t, "A": A, "lo": lo, "hi": hi}
 
 
@@ -484,9 +484,11 @@ def render(board: Board, doc: Path, figures: dict, experiments, overrides, machi
                                              (e.metrics or {}).get("avg_objective") or 0.0))
         runs = sorted({int(e.config["runs"]) for e in rows})
         window = sorted({default_window_s(e.config) for e in rows})
+        rough = (f" A rough look: {runs[0]} runs (below {M.ROUGH_LOOK_RUNS} runs per cell the "
+                 "intervals are wide and rest on few runs)." if runs[0] < M.ROUGH_LOOK_RUNS else "")
         lines += ["", f"## Scenario {s}", "",
                   f"{', '.join(map(str, runs))} runs per cell, final window "
-                  f"{', '.join(f'{w:g}' for w in window)} s.", ""]
+                  f"{', '.join(f'{w:g}' for w in window)} s.{rough}", ""]
         lines.append("| " + " | ".join(HEADER) + " |")
         lines.append("|" + "---|" * len(HEADER))
         for e in ranked:

@@ -116,6 +116,7 @@ def test_sweep_end_to_end(sweep, tmp_path):
     m = json.loads((root / "l1_m3" / "metrics.json").read_text())
     assert [k for k in m if k in REQUIRED] == list(REQUIRED)  # in this order, new metrics between
     assert m["runs"] == 14 and m["runs_used"] == 12 and m["steps"] == 301
+    assert m["duration_s"] == 300.0
     assert m["runs_failed"] == 0
     bad = {p["file"]: p for p in m["damaged_files"]}
     assert set(bad) == {"run_0003.mcap", "run_0007.mcap"}
@@ -163,7 +164,12 @@ def test_sweep_end_to_end(sweep, tmp_path):
     assert [r["cell"] for r in summary] == ["l1_m3", "l2_m3"]
     assert summary[0]["runs_used"] == "12" and summary[1]["runs_used"] == "6"
     md = (root / "table2.md").read_text()
-    assert "(paper 2.89)" in md and "(paper 2.60)" in md and "not run" in md
+    # 12 and 6 runs of 300 s, window 100 s: not the paper's setup, and a rough look
+    assert "(paper, 100 runs x 500 s, window 200 s: 2.89)" in md and "not run" in md
+    assert "(paper 2.89)" not in md and "(paper 2.60)" not in md
+    assert md.startswith("### Table 2 - average objective (units of 1e-11), scenario 1 - "
+                         "rough look: 6 runs\n")
+    assert "[95 % interval: bootstrap, log-basic over runs]" in md and "km^4 rad^2" in md
     for name in ("table2", "table3"):
         for ext in ("md", "csv", "tex"):
             text = (root / f"{name}.{ext}").read_text()
@@ -171,6 +177,16 @@ def test_sweep_end_to_end(sweep, tmp_path):
     assert "Table 2" in res.stdout and "Table 3" in res.stdout
     for name in ("avg_objective.png", "decision_time.png", "table2_heatmap.png"):
         assert (root / name).stat().st_size > 5000
+    # the output ends with where the figures are and how to view a run
+    tail = res.stdout.rstrip().splitlines()[-3:]
+    assert tail[0] == "figures: " + ", ".join(
+        str(root / n) for n in ("avg_objective.png", "decision_time.png", "table2_heatmap.png",
+                                "table3_heatmap.png"))
+    assert tail[1] == ("figures of a cell: objective.png, trajectory.png, nees.png in each cell "
+                       f"directory, e.g. {root / 'l1_m3'}")
+    run = root / "l1_m3" / run_file_name(m["run_index"][0])
+    assert tail[2] == f"view a run: aoa-view {run} (without a display: add --save run.rrd)"
+    assert run.is_file()
     assert "[1/2]" in res.stderr and "[2/2]" in res.stderr
 
 
@@ -298,6 +314,7 @@ def test_a_registered_metric_reaches_every_output(tmp_path, extra_metric, capsys
                "l2_m3": make_cell(root / "l2_m3", runs=5, K=60, l=2, m=3)}
     assert main([str(root), "--no-figures", "--bootstrap", "0"]) == 0
     err = capsys.readouterr().err
+    assert "6/6 runs (rough look), " in err and "5/5 runs (rough look), " in err
     summary = {r["cell"]: r for r in csv.DictReader(open(root / "summary.csv"))}
     for cell, arrays in written.items():
         # oracle: the written arrays, one loop over runs
@@ -314,8 +331,17 @@ def test_a_registered_metric_reaches_every_output(tmp_path, extra_metric, capsys
     assert header.index(key) == header.index(last_main) + 1
     # the single-cell listing shows it with its unit
     assert main([str(root / "l1_m3"), "--no-figures", "--bootstrap", "0"]) == 0
-    line = [s for s in capsys.readouterr().out.splitlines() if s.split()[:1] == [key]]
+    out = capsys.readouterr().out.splitlines()
+    line = [s for s in out if s.split()[:1] == [key]]
     assert len(line) == 1 and line[0].endswith(" km")
+    # 6 runs: a rough look; the listing ends with the brackets, the figures and aoa-view
+    assert out[-4:] == [
+        f"  rough look: 6 runs (below {M.ROUGH_LOOK_RUNS} the intervals are wide and rest on "
+        "few runs)",
+        "  [lo, hi]: 95 % interval over runs (docs/MODEL.md §Metrics / Intervals)",
+        "figures: none (--no-figures)",
+        f"view a run: aoa-view {root / 'l1_m3' / 'run_0000.mcap'} (without a display: add "
+        "--save run.rrd)"]
     assert f"{key} [km] (+-0.001): RMS position error" in build_parser().format_help()
 
     # make check compares it: identical on the same data, else within its tolerance
