@@ -400,7 +400,7 @@ def _codes(entries: list[Entry]) -> list[str]:
             codes.setdefault(key, []).append(e.name)
     lines = []
     for (commit, chash, dirty), names in codes.items():
-        lines.append(f"git commit `{commit}`{' (work tree dirty)' if dirty else ''}, code hash "
+        lines.append(f"git commit `{commit}`{' (uncommitted changes)' if dirty else ''}, code hash "
                      f"`{chash}` ({len(names)} cells)")
     return lines
 
