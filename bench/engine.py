@@ -147,8 +147,10 @@ def decisions(beliefs, repeats: int = 15) -> list[dict]:
 
 def deep_decisions(beliefs, n_beliefs: int = 20, repeats: int = 5) -> list[dict]:
     """``tree`` and ``cem`` at their defaults, one vehicle, on ``n_beliefs`` mid-run beliefs:
-    ms per decision with the engine and with the slow path (the node expansion of the deep
-    planners, ``belief_search.expand_nodes``, swapped for ``expand_scalar``), interleaved."""
+    ms per decision of the engine (the whole search, or each round's scoring, in one compiled
+    call) and of the slow path (the Python loop over levels with the node-by-node kernel,
+    ``belief_search.expand_nodes`` swapped for ``expand_scalar``: the code before the engine),
+    interleaved."""
     from aoa_ipp.planners import belief_search
     from aoa_ipp.registry import planners
 
@@ -157,21 +159,24 @@ def deep_decisions(beliefs, n_beliefs: int = 20, repeats: int = 5) -> list[dict]
         spec = planners.get(name)
         planner = spec.build(spec.params(), None)
 
-        def decide(kernel, i):
+        def decide(compiled, i):
             saved = belief_search.expand_nodes
-            belief_search.expand_nodes = kernel
+            if not compiled:
+                belief_search.expand_nodes = lsla_kernel.expand_scalar
             try:
+                b = one(beliefs, i)
+                if name == "tree":
+                    return planner.search(b, MODEL, UKF, compiled=compiled)[0]
                 state = planner.init_state([np.random.default_rng(i)], MODEL)
-                return planner.decide(state, one(beliefs, i), MODEL, UKF)[0]
+                return planner.search(state, b, MODEL, UKF, compiled=compiled)[0]
             finally:
                 belief_search.expand_nodes = saved
 
-        same = all(decide(lsla_kernel.expand_nodes, i).cost.tobytes()
-                   == decide(lsla_kernel.expand_scalar, i).cost.tobytes() for i in range(n_beliefs))
+        same = all(decide(True, i).cost.tobytes() == decide(False, i).cost.tobytes()
+                   for i in range(n_beliefs))
         stats = interleaved({
-            "engine": lambda: [decide(lsla_kernel.expand_nodes, i) for i in range(n_beliefs)],
-            "slow_path": lambda: [decide(lsla_kernel.expand_scalar, i) for i in range(n_beliefs)]},
-            repeats)
+            "engine": lambda: [decide(True, i) for i in range(n_beliefs)],
+            "slow_path": lambda: [decide(False, i) for i in range(n_beliefs)]}, repeats)
         rows.append({"planner": name, "same_decisions": bool(same),
                      "ms_per_decision": {k: 1e3 * v["median_s"] / n_beliefs for k, v in stats.items()},
                      "speedup": stats["slow_path"]["median_s"] / stats["engine"]["median_s"]})

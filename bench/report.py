@@ -133,9 +133,9 @@ def rows(result: dict) -> list[Row]:
     if sw:
         total = sw["wall_total_s"]
         out.append(Row("sweep", f"`make sweep`: Tables 2-3 ({sw['runs']} runs x {sw['cells']} "
-                       "cells) and their analysis, wall", "<= 300 s",
+                       "cells) and their analysis, wall", "<= 90 s",
                        f"{total:.0f} s (runs {sw['wall_run_s']:.0f} s, analysis "
-                       f"{sw['wall_analysis_s']:.0f} s)", _verdict(total <= 300)))
+                       f"{sw['wall_analysis_s']:.0f} s)", _verdict(total <= 90)))
         if sw.get("writing_fraction_of_total") is not None:
             f = sw["writing_fraction_of_total"]
             out.append(Row("sweep", "MCAP writing, share of the sweep's wall time", "<= 15 %",
