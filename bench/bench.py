@@ -401,6 +401,15 @@ def bench_analysis(cell: Path | None, workdir: Path | None, repeats: int = 5) ->
     return {"reading": reading, "analysis": analysis}
 
 
+def merge_into(path: Path, fresh: dict, what: str, measure) -> None:
+    """One section of ``--only``: ``measure(result)`` adds it to bench.json's contents (``fresh``
+    where there is no bench.json yet), which are written back."""
+    result = json.loads(path.read_text()) if path.is_file() else fresh
+    measure(result)
+    path.write_text(json.dumps(result, indent=2))
+    print(f"bench: wrote {path} ({what})")
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--out", type=Path, default=ROOT / "bench" / "results")
@@ -425,49 +434,38 @@ def main(argv=None):
     result = {"machine": {"platform": platform.platform(), "python": platform.python_version(),
                           "cpus": os.cpu_count(), "numpy": np.__version__, "numba": numba.__version__},
               "started": time.strftime("%Y-%m-%dT%H:%M:%S%z")}
+    path = args.out / "bench.json"
     if args.only == "engine":
         import engine
 
-        path = args.out / "bench.json"
-        result = json.loads(path.read_text()) if path.is_file() else result
-        print("bench: the look-ahead engine against its slow path (LSLA l=4, m=7, 50 vehicles)", flush=True)
-        result["engine"] = engine.measure()
-        path.write_text(json.dumps(result, indent=2))
-        print(f"bench: wrote {path} (section engine)")
-        return
+        def measure(result):
+            print("bench: the look-ahead engine against its slow path (LSLA l=4, m=7, 50 vehicles)", flush=True)
+            result["engine"] = engine.measure()
+        return merge_into(path, result, "section engine", measure)
     if args.only == "analysis":
-        path = args.out / "bench.json"
-        result = json.loads(path.read_text()) if path.is_file() else result
-        print("bench: reading and analysing a 100-run cell, old and new side by side", flush=True)
-        result["analysis_speed"] = bench_analysis(args.analysis_cell, args.workdir,
-                                                  args.analysis_repeats)
-        stamp(result, "analysis_speed")
-        path.write_text(json.dumps(result, indent=2))
-        print(f"bench: wrote {path} (section analysis_speed)")
-        return
+        def measure(result):
+            print("bench: reading and analysing a 100-run cell, old and new side by side", flush=True)
+            result["analysis_speed"] = bench_analysis(args.analysis_cell, args.workdir,
+                                                      args.analysis_repeats)
+            stamp(result, "analysis_speed")
+        return merge_into(path, result, "section analysis_speed", measure)
     print("bench: preparing mid-run beliefs (scenario 1, LSLA 3x3, 250 s, 100 runs)", flush=True)
     beliefs = realistic_beliefs(100)
     if args.only == "deep":
-        path = args.out / "bench.json"
-        result = json.loads(path.read_text()) if path.is_file() else result
-        print("bench: deep planners (tree, cem) at their defaults, one vehicle", flush=True)
-        result["deep"] = {"machine": result.get("machine"), "load_average": os.getloadavg(),
-                          "measured": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
-                          "rows": bench_deep(beliefs)}
-        path.write_text(json.dumps(result, indent=2))
-        print(f"bench: wrote {path} (section deep)")
-        return
+        def measure(result):
+            print("bench: deep planners (tree, cem) at their defaults, one vehicle", flush=True)
+            result["deep"] = {"machine": result.get("machine"), "load_average": os.getloadavg(),
+                              "measured": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
+                              "rows": bench_deep(beliefs)}
+        return merge_into(path, result, "section deep", measure)
     if args.only == "replications":
-        path = args.out / "bench.json"
-        result = json.loads(path.read_text()) if path.is_file() else result
-        print("bench: batched throughput (100 runs deciding together)", flush=True)
-        result["batched"] = bench_batched(beliefs)
-        stamp(result, "batched")
-        sweep_and_projection(result, args.sweep_runs, args.workdir, args.reps)
-        stamp(result, "sweep" if args.reps == 1 else "sweep_replications")
-        path.write_text(json.dumps(result, indent=2))
-        print(f"bench: wrote {path} (sections batched, sweep, replications)")
-        return
+        def measure(result):
+            print("bench: batched throughput (100 runs deciding together)", flush=True)
+            result["batched"] = bench_batched(beliefs)
+            stamp(result, "batched")
+            sweep_and_projection(result, args.sweep_runs, args.workdir, args.reps)
+            stamp(result, "sweep" if args.reps == 1 else "sweep_replications")
+        return merge_into(path, result, "sections batched, sweep, replications", measure)
     print("bench: LSLA single-vehicle decision latency", flush=True)
     result["lsla_latency"] = bench_lsla_latency(beliefs)
     print("bench: node-by-node filterpy 2.0.0 vs ours", flush=True)
@@ -494,7 +492,6 @@ def main(argv=None):
     result["analysis_speed"] = bench_analysis(args.analysis_cell, args.workdir,
                                               args.analysis_repeats)
     result["finished"] = time.strftime("%Y-%m-%dT%H:%M:%S%z")
-    path = args.out / "bench.json"
     path.write_text(json.dumps(result, indent=2))
     print(f"bench: wrote {path}")
     from report import markdown
