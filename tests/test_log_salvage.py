@@ -30,14 +30,15 @@ RUNS = 2
 
 @pytest.fixture(scope="module")
 def cell(tmp_path_factory):
-    """Two runs of a 150 s LSLA cell (files of several chunks) by pipeline.execution.run_batch."""
+    """Two runs of a 150 s LSLA cell (files of several chunks) by pipeline.execution.run_batch
+    (the cell's config has the minimum number of runs; two of them are computed)."""
     from pipeline.execution import run_batch
-    from pipeline.schema import resolve
+    from pipeline.schema import MIN_RUNS, resolve
 
     out = tmp_path_factory.mktemp("cell")
     config = resolve({"scenario": {"duration": 150.0, "window_s": 50.0},
                       "planner": {"name": "lsla", "l": 1, "m": 3}, "estimator": {},
-                      "runs": RUNS, "seed": 7, "out": str(out),
+                      "runs": max(RUNS, MIN_RUNS), "seed": 7, "out": str(out),
                       "runner": {"workers": 1, "progress": "none"}})
     statuses = run_batch(config, str(out), list(range(RUNS)))
     assert [st["status"] for _, st in statuses] == ["ok"] * RUNS

@@ -17,7 +17,7 @@ from pipeline.provenance import code_hash
 
 from .reliability._util import TINY, aoa_run, record, same_runs
 
-RUNS = 2
+RUNS = 4  # the fewest runs a config accepts (pipeline.schema.MIN_RUNS)
 SWEEP = ["-m", *TINY, "planner.m=3,4", f"runs={RUNS}", "runner.workers=1",
          "runner.progress=none"]
 NAMES = [f"planner.l=1,planner.m={m},scenario.duration=20,scenario.window_s=10" for m in (3, 4)]
