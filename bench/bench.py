@@ -435,9 +435,9 @@ def main(argv=None):
                           "cpus": os.cpu_count(), "numpy": np.__version__, "numba": numba.__version__},
               "started": time.strftime("%Y-%m-%dT%H:%M:%S%z")}
     path = args.out / "bench.json"
-    if args.only == "engine":
-        import engine
+    import engine
 
+    if args.only == "engine":
         def measure(result):
             print("bench: the look-ahead engine against its slow path (LSLA l=4, m=7, 50 vehicles)", flush=True)
             result["engine"] = engine.measure()
@@ -472,8 +472,6 @@ def main(argv=None):
     result["filterpy_comparison"] = bench_filterpy(beliefs)
     print("bench: batched throughput (100 runs deciding together)", flush=True)
     result["batched"] = bench_batched(beliefs)
-    import engine
-
     print("bench: the look-ahead engine against its slow path (LSLA l=4, m=7, 50 vehicles)", flush=True)
     result["engine"] = engine.measure()
     print("bench: RIG replan time vs samples", flush=True)

@@ -32,6 +32,7 @@ from ..ukf import UKFParams
 from .base import Decision, Planner, params_from_args
 from .lsla import BRANCH_MODES, node_objective
 from .lsla_kernel import expand_nodes
+from .._numba import HAVE_NUMBA, njit as _njit
 
 SUMMARIES = ("mean", "p_pred", "cov", "clearance", "det_pred", "det_upd", "tr_upd",
              "pd_pred", "pd_upd")
@@ -83,6 +84,24 @@ def expand(mean, cov, omegas, run, beacons, heard, consts: tuple) -> dict:
     return res
 
 
+#: node objectives the compiled searches score themselves, by code (:func:`objective_value`);
+#: ``logdet`` is scored by numpy's log, so a search with it (or a terminal cost) keeps its
+#: Python loop
+COMPILED_OBJECTIVES = {"posterior": 0, "predicted": 1, "trace": 2}
+
+
+@_njit
+def objective_value(code, det_pred, det_upd, tr_upd, pd_pred, pd_upd):
+    """One node's :func:`aoa_ipp.planners.lsla.node_objective` in compiled code, for an
+    objective of :data:`COMPILED_OBJECTIVES`: +inf where the scored covariance is not
+    positive definite."""
+    if code == 1:
+        return det_pred if pd_pred else np.inf
+    if code == 0:
+        return det_upd if pd_upd else np.inf
+    return tr_upd if pd_upd else np.inf
+
+
 def branch_cost_param(name: str):
     """The declaration (default, rules, doc) of the branch-cost field ``name`` — objective,
     branch, discount, terminal_weight, predict_beacons — which ``TreeParams`` and
@@ -123,6 +142,17 @@ class BranchCost:
         if self.discount != 1.0:
             node_obj = self.discount ** (step - 1) * node_obj
         return cost + node_obj
+
+    def compiled(self, steps: int):
+        """This cost's arguments of the compiled searches, ``(objective code, leaf only,
+        discounted, factors)`` with ``factors[s - 1] = discount ** (s - 1)`` for s = 1..steps
+        computed by Python's pow as :meth:`add` does; None where they do not score it
+        (``logdet``, a terminal cost, or no numba): the search's Python loop then."""
+        if not HAVE_NUMBA or self.objective not in COMPILED_OBJECTIVES or self.terminal_weight != 0.0:
+            return None
+        factors = np.array([self.discount ** (s - 1) for s in range(1, steps + 1)])
+        return (COMPILED_OBJECTIVES[self.objective], self.branch == "leaf", self.discount != 1.0,
+                factors)
 
     def total(self, cost, level: dict):
         """Cost of branches ending at the nodes of ``level`` (the terminal cost added)."""

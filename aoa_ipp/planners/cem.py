@@ -29,11 +29,12 @@ from ..registry import PlannerSpec, register_planner
 from ..schema import ParamError, Params, param, rules
 from ..ukf import UKFParams
 from .base import Belief, LookaheadUKFParams, lookahead_ukf_param
-from .belief_search import (BeliefSearch, beacons_at, belief_arrays, branch_cost_param, expand,
+from .belief_search import (BeliefSearch, beacons_at, belief_arrays,
+                            branch_cost_param, expand, objective_value,
                             feasible, finish, kernel_constants)
 from .lsla import node_objective
 from .lsla_kernel import expand_nodes
-from .._numba import HAVE_NUMBA, njit as _njit
+from .._numba import njit as _njit
 
 #: turn rates the steer-away fallback chooses from (LSLA's default m)
 STEER_AWAY_RATES = 3
@@ -64,16 +65,12 @@ class CEMParams(Params):
             raise ParamError("elites", f"must be <= samples = {self.samples} (got {self.elites})")
 
 
-#: node objectives the compiled scoring computes itself (logdet needs numpy's log: Python path)
-_OBJECTIVE_CODES = {"posterior": 0, "predicted": 1, "trace": 2}
-
-
 @_njit
 def _score_sequences(mean, cov, beacons, velocity, heard, omegas, per_run, hold, objective,
                      leaf_only, discounted, factors, predict_beacons, d_min,
                      V, T, qdiag, sigma2, sigma2_min, wm, wc, lam, redraw):
     """CEM.score's loop in one compiled call, for ``terminal_weight = 0`` and an objective of
-    ``_OBJECTIVE_CODES``: the sequences ``omegas`` (R, H) from beliefs ``mean`` (R, 3), ``cov``
+    ``belief_search.COMPILED_OBJECTIVES``: the sequences ``omegas`` (R, H) from beliefs ``mean`` (R, 3), ``cov``
     (R, 3, 3), ``per_run`` sequences per run; ``factors[s - 1]`` is BranchCost's ``discount **
     (s - 1)`` (Python's pow), used where ``discounted``. Returns (total cost (R,), +inf where
     infeasible; level-end positions (R, H, 2))."""
@@ -93,12 +90,8 @@ def _score_sequences(mean, cov, beacons, velocity, heard, omegas, per_run, hold,
                                sigma2_min, wm, wc, lam, redraw, True, True)
             clearance, det_pred, det_upd, tr_upd, pd_pred, pd_upd = out[3:]
             for r in range(R):
-                if objective == 1:
-                    obj = det_pred[r, 0] if pd_pred[r, 0] else np.inf
-                elif objective == 0:
-                    obj = det_upd[r, 0] if pd_upd[r, 0] else np.inf
-                else:
-                    obj = tr_upd[r, 0] if pd_upd[r, 0] else np.inf
+                obj = objective_value(objective, det_pred[r, 0], det_upd[r, 0], tr_upd[r, 0],
+                                      pd_pred[r, 0], pd_upd[r, 0])
                 ok[r] = ok[r] & (not (clearance[r, 0] < d_min)) & np.isfinite(obj)
                 if leaf_only:
                     cost[r] = obj
@@ -148,15 +141,13 @@ class CEM(BeliefSearch):
         mean = np.repeat(mean0, S, axis=0)
         cov = np.repeat(cov0, S, axis=0)
         flat = omegas.reshape(n * S, H)
-        if (compiled and HAVE_NUMBA and p.objective in _OBJECTIVE_CODES
-                and p.terminal_weight == 0.0):
-            factors = np.array([p.discount ** (s - 1) for s in range(1, H * p.hold + 1)])
+        cost_args = self.cost_rule.compiled(H * p.hold) if compiled else None
+        if cost_args is not None:
             total, waypoints = _score_sequences(
                 np.ascontiguousarray(mean), np.ascontiguousarray(cov), np.ascontiguousarray(beacons),
                 np.zeros_like(beacons) if velocity is None else np.ascontiguousarray(velocity),
                 np.ascontiguousarray(heard), np.ascontiguousarray(flat, dtype=float), S, p.hold,
-                _OBJECTIVE_CODES[p.objective], p.branch == "leaf", p.discount != 1.0, factors,
-                p.predict_beacons, model.d_min, *consts)
+                *cost_args, p.predict_beacons, model.d_min, *consts)
             return total.reshape(n, S), waypoints.reshape(n, S, H, 2)
         cost = np.zeros(n * S)
         ok = np.ones(n * S, dtype=bool)

@@ -42,10 +42,11 @@ from ..registry import PlannerSpec, register_planner
 from ..schema import Params, param, rules
 from ..ukf import UKFParams
 from .base import Belief, LookaheadUKFParams, lookahead_ukf_param
-from .belief_search import (BeliefSearch, beacons_at, belief_arrays, branch_cost_param, expand,
+from .belief_search import (BeliefSearch, beacons_at, belief_arrays,
+                            branch_cost_param, expand, objective_value,
                             feasible, finish, kernel_constants)
 from .lsla import node_objective
-from .._numba import HAVE_NUMBA, njit as _njit
+from .._numba import njit as _njit
 from ..kernels import chol3 as _chol3, wrap as _wrap
 from .lsla_kernel import expand_level, expand_nodes
 
@@ -126,16 +127,12 @@ def dominance_keep(order, run, pos, heading, cov, cost, radius, dheading, tol):
 # levels, node evaluations, costs, pruning and choice as TreeSearch.search's Python loop,
 # which stays the exact slow path (``compiled=False``) and the oracle in the tests.
 
-#: node objectives the compiled search scores itself (logdet needs numpy's log: Python path)
-_OBJECTIVE_CODES = {"posterior": 0, "predicted": 1, "trace": 2}
-
-
 @_njit
 def _search_levels(mean0, cov0, beacons, velocity, heard, omegas, depth, hold, beam, dominance,
                    radius, dheading, tol, objective, leaf_only, discounted, factors, predict_beacons, d_min,
                    V, T, qdiag, sigma2, sigma2_min, wm, wc, lam, redraw):
     """TreeSearch.search's loop for N runs with ``terminal_weight = 0`` and an objective of
-    ``_OBJECTIVE_CODES``; ``factors[s - 1]`` is BranchCost's ``discount ** (s - 1)`` (computed
+    ``belief_search.COMPILED_OBJECTIVES``; ``factors[s - 1]`` is BranchCost's ``discount ** (s - 1)`` (computed
     by Python's pow, as BranchCost does), used where ``discounted``. Returns ``(cost (N,), turns (N, depth) int, waypoints (N, depth, 2),
     done (N,) bool, evaluated)``; rows not ``done`` (no feasible branch) are undefined."""
     n = mean0.shape[0]
@@ -185,12 +182,8 @@ def _search_levels(mean0, cov0, beacons, velocity, heard, omegas, depth, hold, b
             for a in range(P):
                 for c in range(w):
                     i = a * w + c
-                    if objective == 1:
-                        obj = det_pred[a, c] if pd_pred[a, c] else np.inf
-                    elif objective == 0:
-                        obj = det_upd[a, c] if pd_upd[a, c] else np.inf
-                    else:
-                        obj = tr_upd[a, c] if pd_upd[a, c] else np.inf
+                    obj = objective_value(objective, det_pred[a, c], det_upd[a, c], tr_upd[a, c],
+                                          pd_pred[a, c], pd_upd[a, c])
                     ok[i] = ok[i] & (not (clearance[a, c] < d_min)) & np.isfinite(obj)
                     if leaf_only:
                         ccost[i] = obj
@@ -302,17 +295,14 @@ class TreeSearch(BeliefSearch):
         arrays = belief_arrays(belief, p.predict_beacons)
         mean0, cov0, heard, beacons, velocity = arrays
         n = mean0.shape[0]
-        if (compiled and HAVE_NUMBA and p.objective in _OBJECTIVE_CODES
-                and p.terminal_weight == 0.0):
-            steps = p.depth * p.hold
-            factors = np.array([p.discount ** (s - 1) for s in range(1, steps + 1)])
+        cost_args = self.cost_rule.compiled(p.depth * p.hold) if compiled else None
+        if cost_args is not None:
             chosen_cost, turns, waypoints, done, evaluated = _search_levels(
                 np.ascontiguousarray(mean0), np.ascontiguousarray(cov0), np.ascontiguousarray(beacons),
                 np.zeros_like(beacons) if velocity is None else np.ascontiguousarray(velocity),
                 np.ascontiguousarray(heard), omegas, p.depth, p.hold, p.beam, p.dominance,
-                p.prune_radius, p.prune_heading, p.prune_tol, _OBJECTIVE_CODES[p.objective],
-                p.branch == "leaf", p.discount != 1.0, factors, p.predict_beacons, model.d_min,
-                *kernel_constants(model, ukf))
+                p.prune_radius, p.prune_heading, p.prune_tol, *cost_args, p.predict_beacons,
+                model.d_min, *kernel_constants(model, ukf))
             branch = np.empty((n, p.depth))
             plan = np.empty((n, p.depth, 2))
             branch[done] = omegas[turns[done]]
