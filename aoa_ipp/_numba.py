@@ -6,8 +6,10 @@ next to each module (compiled once per machine), IEEE arithmetic exactly as writ
 released while it runs. ``njit_vector`` adds numpy's error model: a float division by zero
 gives inf or NaN as IEEE says instead of raising ``ZeroDivisionError``, so a loop that
 divides has no branch and LLVM vectorizes it across nodes; the look-ahead engine, whose
-loops run over blocks of tree nodes, uses it. Without numba, both return the function
-unchanged and ``HAVE_NUMBA`` is False; callers with a numpy path use it then.
+loops run over blocks of tree nodes, uses it. ``njit_inline`` is ``njit`` inlined into every
+caller at numba's level (``inline="always"``), for a small function called in such a loop,
+which it must not leave as a call; it then takes its caller's error model. Without numba,
+all three return the function unchanged and ``HAVE_NUMBA`` is False; callers with a numpy path use it then.
 """
 from __future__ import annotations
 
@@ -21,6 +23,7 @@ try:  # numba is a runtime dependency; the numpy paths remain if it is unavailab
 
     njit = numba.njit(**NJIT_OPTIONS)
     njit_vector = numba.njit(**NJIT_VECTOR_OPTIONS)
+    njit_inline = numba.njit(inline="always", **NJIT_OPTIONS)
     HAVE_NUMBA = True
 except ImportError:  # pragma: no cover - exercised only without numba installed
     HAVE_NUMBA = False
@@ -29,5 +32,6 @@ except ImportError:  # pragma: no cover - exercised only without numba installed
         return f
 
     njit_vector = njit
+    njit_inline = njit
 
-__all__ = ["HAVE_NUMBA", "NJIT_OPTIONS", "NJIT_VECTOR_OPTIONS", "njit", "njit_vector"]
+__all__ = ["HAVE_NUMBA", "NJIT_OPTIONS", "NJIT_VECTOR_OPTIONS", "njit", "njit_inline", "njit_vector"]

@@ -16,7 +16,7 @@ from decimal import Decimal, localcontext
 
 import numpy as np
 
-from ._numba import HAVE_NUMBA, njit
+from ._numba import HAVE_NUMBA, njit, njit_inline
 
 TWO_PI = 2.0 * math.pi
 
@@ -54,8 +54,9 @@ def wrap_near_ok(a):
 
 @njit
 def same(a, b):
-    """a and b are the same float (zeros of the same sign; NaN is never the same)."""
-    return a == b and (a != 0.0 or math.copysign(1.0, a) == math.copysign(1.0, b))
+    """a and b are the same float (zeros of the same sign; NaN is never the same); without a
+    branch, so that loops of it vectorize."""
+    return (a == b) & ((a != 0.0) | (math.copysign(1.0, a) == math.copysign(1.0, b)))
 
 
 @njit
@@ -189,13 +190,14 @@ def atan_coefficients(degree: int = 10, digits: int = 60):
 
 
 _C0, _C1, _C2, _C3, _C4, _C5, _C6, _C7, _C8, _C9, _C10 = ATAN_COEFFICIENTS
-_H1, _H2, _H3, _H4 = QUARTER_PI_HI[1:]
-_L1, _L2, _L3, _L4 = QUARTER_PI_LO[1:]
+#: k pi/4 is k times these, exactly, for k = 0..4 (tests/test_fast_atan2.py)
+_H1, _L1 = QUARTER_PI_HI[1], QUARTER_PI_LO[1]
 
 
-@njit
+@njit_inline
 def atan2_poly(y, x):
-    """atan2(y, x) by the polynomial above, branch-free (selects only), so that loops of it
+    """atan2(y, x) by the polynomial above, branch-free (selects only, the octant's offset
+    by a product rather than a table) and inlined into its caller, so that loops of it
     vectorize. Equals libm's atan2 to within 2 ulp for finite (y, x) other than (0, 0);
     callers test :func:`atan2_poly_ok` and use ``math.atan2`` where it is false."""
     ax = abs(x)
@@ -210,12 +212,12 @@ def atan2_poly(y, x):
               + _C3) * s + _C2) * s + _C1) * s + _C0)
     corr = t * (s * p)
     # the octant: atan2 = k pi/4 + sign * atan(t), k and sign from big, swap and x < 0
-    k = 1 if big else 0
-    k = 2 - k if swap else k
-    k = 4 - k if x < 0.0 else k
+    k = 1.0 if big else 0.0
+    k = 2.0 - k if swap else k
+    k = 4.0 - k if x < 0.0 else k
     sign = -1.0 if swap != (x < 0.0) else 1.0
-    off_hi = _H1 if k == 1 else (_H2 if k == 2 else (_H3 if k == 3 else (_H4 if k == 4 else 0.0)))
-    off_lo = _L1 if k == 1 else (_L2 if k == 2 else (_L3 if k == 3 else (_L4 if k == 4 else 0.0)))
+    off_hi = k * _H1  # QUARTER_PI_HI[k], exactly
+    off_lo = k * _L1  # QUARTER_PI_LO[k], exactly
     r = (off_hi + sign * t) + (off_lo + sign * corr)
     return math.copysign(r, y)
 

@@ -35,7 +35,7 @@ TIE_GAP = 1e-10
 if K.HAVE_NUMBA:
     import numba
 
-    @numba.njit(cache=False)
+    @numba.njit(cache=False, error_model="numpy")  # as the engine: 0 / 0 is NaN, not an error
     def _poly_block(y, x):
         out = np.empty(y.shape[0])
         ok = np.empty(y.shape[0], dtype=np.bool_)
@@ -52,6 +52,10 @@ def test_coefficients_are_rederived():
     assert hi == kernels.QUARTER_PI_HI and lo == kernels.QUARTER_PI_LO
     assert tan8 == kernels.TAN_PI_8
     assert kernels.QUARTER_PI_HI[4] == math.pi and kernels.QUARTER_PI_HI[2] == math.pi / 2
+    # atan2_poly forms the octant's offset k pi/4 as k times the first (exact: these hold)
+    for k in range(5):
+        assert k * kernels.QUARTER_PI_HI[1] == kernels.QUARTER_PI_HI[k]
+        assert k * kernels.QUARTER_PI_LO[1] == kernels.QUARTER_PI_LO[k]
 
 
 @pytest.mark.skipif(np.finfo(np.longdouble).nmant < 63, reason="needs extended-precision longdouble")
@@ -135,6 +139,41 @@ def test_engine_fast_path_near_exact_path(redraw, n_beacons):
         args = (mean, cov, omegas, beacons, heard, 60, model, ukf)
         assert_close_to_exact(_engine(*args, False, need_update, store_cov),
                               _engine(*args, True, need_update, store_cov))
+
+
+@pytest.mark.parametrize("exact", [False, True])
+@pytest.mark.parametrize("redraw", [True, False])
+def test_bearings_block_is_elementwise(redraw, exact):
+    """The engine's bearings of a block (lsla_kernel._bearings_block), computed once for the
+    redrawn points 3 and 6 that share point 0's position, are bit for bit the elementwise
+    definition: libm's atan2 (exact), else atan2_poly where atan2_poly_ok and libm's
+    elsewhere. Positions of the redraw layout, of zeros of both signs (where points 3 and 6
+    differ from point 0 after all), on the beacon, non-finite; a partial block."""
+    rng = np.random.default_rng(7 + 2 * redraw + exact)
+    n, pad = 300, 20
+    X = rng.normal(0.0, 3.0, (7, 3, n + pad))
+    bx, by = rng.normal(0.0, 3.0, n + pad), rng.normal(0.0, 3.0, n + pad)
+    for s in (3, 6):
+        X[s, :2] = X[0, :2] + 0.0 if s == 3 else X[0, :2] - 0.0
+    zero = rng.random(n + pad) < 0.3          # the mean at +-0, the beacon at +-0 or on it
+    X[0, 0, zero] = rng.choice([0.0, -0.0], zero.sum())
+    X[0, 1, zero] = rng.choice([0.0, -0.0, 1.5], zero.sum())
+    X[3, :2, zero] = X[0, :2, zero] + 0.0
+    X[6, :2, zero] = X[0, :2, zero] - 0.0
+    bx[zero] = rng.choice([0.0, -0.0], zero.sum())
+    by[zero] = np.where(rng.random(zero.sum()) < 0.5, X[0, 1, zero], -0.0)
+    X[rng.integers(0, 7, 5), rng.integers(0, 2, 5), rng.integers(0, n, 5)] = [np.nan, np.inf, -np.inf, 1e308, -1e-310]
+    H = np.full((7, n + pad), 99.0)
+    K._bearings_block(bx, by, X, H, redraw, exact, n)
+    dy, dx = by[:n] - X[:, 1, :n], bx[:n] - X[:, 0, :n]
+    assert any(np.signbit(dx[3][i]) != np.signbit(dx[0][i]) and dx[0][i] == 0.0 == dy[0][i]
+               for i in range(n))  # the case where point 3's input is not point 0's
+    want = np.array([[math.atan2(a, b) for a, b in zip(ra, rb)] for ra, rb in zip(dy, dx)])
+    if not exact:
+        poly, ok = _poly_block(dy.ravel(), dx.ravel())
+        want = np.where(ok.reshape(dy.shape), poly.reshape(dy.shape), want)
+    assert H[:, :n].tobytes() == want.tobytes()
+    assert (H[:, n:] == 99.0).all()
 
 
 def test_engine_fast_path_beacon_on_a_sigma_point():

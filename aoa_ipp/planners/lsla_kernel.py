@@ -346,12 +346,60 @@ def _cov_block(wc, D, E, out, n):
     """out[a, b, t] = sum_s wc[s] D[s, a, t] E[s, b, t] (summed in the order s = 0..6)."""
     for a in range(out.shape[0]):
         for b in range(out.shape[1]):
+            for t in range(n):  # the sum over s is unrolled: the loop over t vectorizes
+                v = 0.0
+                for s in range(7):
+                    v += wc[s] * D[s, a, t] * E[s, b, t]
+                out[a, b, t] = v
+
+
+@_njit_vector
+def _bearings_block(bx, by, X, H, redraw, exact, n):
+    """H[s, t] = atan2(by[t] - X[s, 1, t], bx[t] - X[s, 0, t]) for the 7 sigma points and
+    t < n: with ``exact`` libm's atan2, one call at a time, else the polynomial atan2,
+    vectorized, and libm's where :func:`atan2_poly_ok` is false ((0, 0), non-finite input).
+    With ``redraw``, points 3 and 6 differ from point 0 in phi only, so their atan2 input is
+    point 0's and so is their bearing, computed once; where the input differs after all (a
+    zero of the other sign) it is computed."""
+    if exact:
+        for t in range(n):
+            dx0 = bx[t] - X[0, 0, t]
+            dy0 = by[t] - X[0, 1, t]
+            h0 = math.atan2(dy0, dx0)
+            H[0, t] = h0
+            for s in range(1, 7):
+                dx = bx[t] - X[s, 0, t]
+                dy = by[t] - X[s, 1, t]
+                if _same(dx, dx0) and _same(dy, dy0):
+                    H[s, t] = h0
+                else:
+                    H[s, t] = math.atan2(dy, dx)
+        return
+    bad = 0
+    for s in range(7):
+        if redraw and (s == 3 or s == 6):
+            continue
+        for t in range(n):
+            dx = bx[t] - X[s, 0, t]
+            dy = by[t] - X[s, 1, t]
+            H[s, t] = atan2_poly(dy, dx)
+            bad += 0 if atan2_poly_ok(dy, dx) else 1
+    if redraw:
+        for s in (3, 6):
             for t in range(n):
-                out[a, b, t] = 0.0
-            for s in range(7):
-                w = wc[s]
-                for t in range(n):
-                    out[a, b, t] += w * D[s, a, t] * E[s, b, t]
+                dx = bx[t] - X[s, 0, t]
+                dy = by[t] - X[s, 1, t]
+                H[s, t] = H[0, t]
+                bad += 0 if _same(dx, bx[t] - X[0, 0, t]) & _same(dy, by[t] - X[0, 1, t]) else 1
+    if bad:
+        for s in range(7):
+            for t in range(n):
+                dx = bx[t] - X[s, 0, t]
+                dy = by[t] - X[s, 1, t]
+                if not atan2_poly_ok(dy, dx):
+                    H[s, t] = math.atan2(dy, dx)
+                elif redraw and (s == 3 or s == 6):
+                    H[s, t] = atan2_poly(dy, dx)
 
 
 @_njit_vector
@@ -527,37 +575,7 @@ def _expand_soa(mean, cov, omegas, beacons, heard, parents_per_run,
                     raw[t] = X[s, 2, t] - mu[2, t]
                 _wrap_block(raw, D[s, 2], nb)
             for bb in range(B):
-                if exact:
-                    # bearings of the sigma points (libm atan2, scalar); redrawn points 3 and
-                    # 6 differ from the mean in phi only: the same atan2 input, computed once
-                    for t in range(nb):
-                        dx0 = bx[bb, t] - X[0, 0, t]
-                        dy0 = by[bb, t] - X[0, 1, t]
-                        h0 = math.atan2(dy0, dx0)
-                        H[0, t] = h0
-                        for s in range(1, 7):
-                            dx = bx[bb, t] - X[s, 0, t]
-                            dy = by[bb, t] - X[s, 1, t]
-                            if _same(dx, dx0) and _same(dy, dy0):
-                                H[s, t] = h0
-                            else:
-                                H[s, t] = math.atan2(dy, dx)
-                else:
-                    # the polynomial atan2, vectorized; libm's for (0, 0) and non-finite input
-                    bad = 0
-                    for s in range(7):
-                        for t in range(nb):
-                            dx = bx[bb, t] - X[s, 0, t]
-                            dy = by[bb, t] - X[s, 1, t]
-                            H[s, t] = atan2_poly(dy, dx)
-                            bad += 0 if atan2_poly_ok(dy, dx) else 1
-                    if bad:
-                        for s in range(7):
-                            for t in range(nb):
-                                dx = bx[bb, t] - X[s, 0, t]
-                                dy = by[bb, t] - X[s, 1, t]
-                                if not atan2_poly_ok(dy, dx):
-                                    H[s, t] = math.atan2(dy, dx)
+                _bearings_block(bx[bb], by[bb], X, H, redraw, exact, nb)
                 for s in range(7):
                     for t in range(nb):
                         raw[t] = H[s, t] - X[s, 2, t]
