@@ -425,15 +425,32 @@ def _expand_soa(mean, cov, omegas, beacons, heard, parents_per_run,
     pd_upd = np.zeros((M, m), dtype=np.bool_)
     cos_half = np.empty((R, m))
     sin_half = np.empty((R, m))
+    # cos and sin of T w / 2, computed once per distinct turn rate among the last few (rows
+    # of per-parent turn rates repeat a few values: a deep search's held levels)
+    seen_w = np.empty(8)
+    seen_c = np.empty(8)
+    seen_s = np.empty(8)
+    n_seen = 0
     for r in range(R):
         for j in range(m):
-            cos_half[r, j] = math.cos(0.5 * T * omegas[r, j])
-            sin_half[r, j] = math.sin(0.5 * T * omegas[r, j])
+            w = omegas[r, j]
+            q = 0
+            while q < n_seen and not _same(seen_w[q], w):
+                q += 1
+            if q == n_seen:
+                q = n_seen % 8 if n_seen < 8 else (r * m + j) % 8
+                n_seen = min(n_seen + 1, 8)
+                seen_w[q] = w
+                seen_c[q] = math.cos(0.5 * T * w)
+                seen_s[q] = math.sin(0.5 * T * w)
+            cos_half[r, j] = seen_c[q]
+            sin_half[r, j] = seen_s[q]
     PB = max(1, min(BLOCK // m, M))  # parents per block; scratch no larger than the call needs
     NB = PB * m
     # parents of a block: sigma points, sines/cosines of their headings, their run's beacons
-    Lpar = np.empty((3, 3))
-    pts = np.empty((7, 3))
+    mp = np.empty((3, PB))
+    Cp = np.empty((3, 3, PB))
+    Lp = np.empty((3, 3, PB))
     pok = np.zeros(PB, dtype=np.bool_)
     par_pts = np.zeros((7, 3, PB))
     par_c = np.zeros((7, PB))
@@ -474,19 +491,33 @@ def _expand_soa(mean, cov, omegas, beacons, heard, parents_per_run,
     for i0 in range(0, M, PB):
         pb = min(PB, M - i0)
         nb = pb * m
-        # --- parents (scalar: Cholesky factor, sigma points, libm cos and sin)
+        # --- parents: Cholesky factors and sigma points across the block (chol3 and sigma,
+        # the points of a parent that is not positive definite zero), then libm's cos and sin
+        for p in range(pb):
+            for a in range(3):
+                mp[a, p] = mean[i0 + p, a]
+                for b in range(3):
+                    Cp[a, b, p] = cov[i0 + p, a, b]
+        _chol_block(n_lam, Cp, Lp, pok, pb)
+        for c in range(3):
+            for p in range(pb):
+                par_pts[0, c, p] = mp[c, p]
+            for k in range(3):
+                for p in range(pb):
+                    par_pts[1 + k, c, p] = mp[c, p] + Lp[c, k, p]
+                    par_pts[4 + k, c, p] = mp[c, p] - Lp[c, k, p]
+        for s in range(7):
+            for p in range(pb):
+                raw[p] = par_pts[s, 2, p]
+            _wrap_block(raw, par_pts[s, 2], pb)
+            for c in range(3):
+                for p in range(pb):
+                    par_pts[s, c, p] = par_pts[s, c, p] if pok[p] else 0.0
         for p in range(pb):
             i = i0 + p
-            pok[p] = _chol3(n_lam, cov[i], Lpar)
-            if pok[p]:
-                _sigma(mean[i], Lpar, pts)
-            else:
-                pts[:] = 0.0
             for s in range(7):
-                for c in range(3):
-                    par_pts[s, c, p] = pts[s, c]
-                par_c[s, p] = math.cos(pts[s, 2])
-                par_s[s, p] = math.sin(pts[s, 2])
+                par_c[s, p] = math.cos(par_pts[s, 2, p])
+                par_s[s, p] = math.sin(par_pts[s, 2, p])
             row = 0 if shared else i
             for j in range(m):
                 par_w[j, p] = omegas[row, j]
