@@ -123,7 +123,7 @@ def det3(A):
 # (atan(sqrt s) - sqrt s) / s^(3/2) at the 11 Chebyshev nodes of [0, tan(pi/8)^2]
 # (:func:`atan_coefficients` derives it). The octant's offset k pi/4 is added as a
 # two-double constant. Plain IEEE arithmetic without fused multiply-adds, so every machine
-# gets the same bits; within 2 ulp of the exact atan2 (tests/test_atan2.py).
+# gets the same bits; within 2 ulp of the exact atan2 (tests/test_fast_atan2.py).
 
 #: P's coefficients, constant term first (:func:`atan_coefficients` re-derives them)
 ATAN_COEFFICIENTS = (

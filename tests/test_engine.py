@@ -57,6 +57,18 @@ def test_engine_per_parent_turn_rates():
     assert_same_bits(*both(mean, cov, own[:, :1], beacons, heard, 51, model, ukf))
 
 
+def test_engine_repeated_turn_rates():
+    """Per-parent turn rates that repeat (as a deep search's held levels), among more
+    distinct values than the engine keeps the cos and sin of, signed zeros and NaN."""
+    model, ukf = ModelParams(), U.UKFParams()
+    rng = np.random.default_rng(8)
+    mean, cov, beacons, heard = random_case(rng, 3, 70, 3)
+    values = np.array([0.0, -0.0, np.nan, *np.linspace(-model.omega_max, model.omega_max, 9)])
+    for picks in (rng.integers(0, 3, (210, 1)), rng.integers(0, values.size, (210, 2)),
+                  np.arange(420).reshape(210, 2) % values.size):
+        assert_same_bits(*both(mean, cov, values[picks], beacons, heard, 70, model, ukf))
+
+
 def test_engine_broken_and_extreme_beliefs():
     """Parents that are not positive definite (negative, zero, NaN, inf variances), zero
     variance in one coordinate (a division by zero in the closed-form Cholesky factor),
