@@ -10,8 +10,17 @@ loops run over blocks of tree nodes, uses it. ``njit_inline`` is ``njit`` inline
 caller at numba's level (``inline="always"``), for a small function called in such a loop,
 which it must not leave as a call; it then takes its caller's error model. Without numba,
 all three return the function unchanged and ``HAVE_NUMBA`` is False; callers with a numpy path use it then.
+
+Numba checks each cached function against its own module's source only, not against the
+compiled functions it calls from other modules; so on import this module discards the cache
+files of every compiled module of the project when any of their sources has changed
+(:func:`invalidate_stale_caches`). The next calls compile again, once.
 """
 from __future__ import annotations
+
+import hashlib
+import os
+from pathlib import Path
 
 #: The options of :data:`njit`.
 NJIT_OPTIONS = {"cache": True, "fastmath": False, "nogil": True}
@@ -34,4 +43,60 @@ except ImportError:  # pragma: no cover - exercised only without numba installed
     njit_vector = njit
     njit_inline = njit
 
-__all__ = ["HAVE_NUMBA", "NJIT_OPTIONS", "NJIT_VECTOR_OPTIONS", "njit", "njit_inline", "njit_vector"]
+
+
+#: the project's packages whose modules may hold compiled functions (beside this one's)
+PACKAGES = ("aoa_ipp", "pipeline", "analysis")
+#: where the digest of the compiled modules' sources is kept, beside numba's cache files
+MARKER = Path(__file__).resolve().parent / "__pycache__" / "numba-sources.sha256"
+
+
+def compiled_sources(root: Path | None = None) -> list[Path]:
+    """The project's modules that compile functions (they import this module), sorted."""
+    root = Path(__file__).resolve().parents[1] if root is None else root
+    found = []
+    for package in PACKAGES:
+        for path in sorted((root / package).rglob("*.py")):
+            try:
+                if "_numba import" in path.read_text(encoding="utf-8"):
+                    found.append(path)
+            except (OSError, UnicodeDecodeError):
+                continue
+    return found
+
+
+def invalidate_stale_caches(sources: list[Path], marker: Path) -> bool:
+    """Remove numba's cache files of ``sources`` (``__pycache__/<module>.*.nbi`` and
+    ``.nbc`` beside each) unless ``marker`` holds the digest of exactly these sources, then
+    record it; True if it removed them. Numba checks a cached function against its own
+    module's file only, not against the compiled functions it calls from other modules: after
+    a change to the engine, a planner's cached search would go on running the old engine.
+    Any change to one of the sources therefore discards the caches of all. Best effort: a
+    directory that cannot be written is left as it is."""
+    digest = hashlib.sha256()
+    for path in sources:
+        digest.update(path.name.encode() + b"\0" + path.read_bytes() + b"\0")
+    want = digest.hexdigest()
+    try:
+        if marker.read_text(encoding="ascii").strip() == want:
+            return False
+    except OSError:
+        pass
+    try:
+        for path in sources:
+            for cached in (path.parent / "__pycache__").glob(f"{path.stem}.*.nb[ic]"):
+                cached.unlink(missing_ok=True)
+        marker.parent.mkdir(parents=True, exist_ok=True)
+        part = marker.with_name(f"{marker.name}.{os.getpid()}.part")
+        part.write_text(want + "\n", encoding="ascii")
+        os.replace(part, marker)
+    except OSError:
+        pass
+    return True
+
+
+if HAVE_NUMBA:
+    invalidate_stale_caches(compiled_sources(), MARKER)
+
+__all__ = ["HAVE_NUMBA", "MARKER", "NJIT_OPTIONS", "NJIT_VECTOR_OPTIONS", "PACKAGES", "compiled_sources",
+           "invalidate_stale_caches", "njit", "njit_inline", "njit_vector"]
