@@ -217,7 +217,7 @@ def _search_levels(mean0, cov0, beacons, velocity, heard, omegas, depth, hold, b
             cov = p_upd.reshape(p_upd.shape[0] * w, 3, 3)  # empty after the last nodes
         # keep the feasible children; prune them unless this is the last level
         keep = np.flatnonzero(ok)
-        if j < depth and keep.size:
+        if j < depth and keep.size and (beam > 0 or dominance):  # else every one is kept
             K = keep.size
             sel = np.empty(K, dtype=np.int64)
             n_sel = 0
