@@ -13,6 +13,8 @@ reported with each median.
                                           # (bench/sweep_speed.py, runs 0-49 of every cell)
     python bench/bench.py --only engine   # only the look-ahead engine against its slow path
                                           # (bench/engine.py), merged into the existing bench.json
+    python bench/bench.py --only engine --engine-against REV  # and the engine of git revision
+                                          # REV, side by side on four kinds of level
     python bench/bench.py --only deep     # only the deep planners (tree, cem), merged into
                                           # the existing bench.json
     python bench/bench.py --only replications  # batched throughput, the sweep, and what they
@@ -425,6 +427,8 @@ def main(argv=None):
                          "(10: `make sweep REPLICATIONS=10` itself) instead of projecting from one")
     ap.add_argument("--only", choices=("deep", "replications", "engine", "analysis", "rl_env"), default=None,
                     help="run only this section and merge it into the existing bench.json")
+    ap.add_argument("--engine-against", metavar="REV", default=None,
+                    help="with --only engine: also time the engine of git revision REV side by side")
     ap.add_argument("--analysis-cell", type=Path, default=None,
                     help="the 100-run cell the analysis section reads (default: made afresh)")
     ap.add_argument("--analysis-repeats", type=int, default=5,
@@ -443,6 +447,9 @@ def main(argv=None):
         def measure(result):
             print("bench: the look-ahead engine against its slow path (LSLA l=4, m=7, 50 vehicles)", flush=True)
             result["engine"] = engine.measure()
+            if args.engine_against:
+                print(f"bench: the engine against revision {args.engine_against}'s, side by side", flush=True)
+                result["engine_against"] = engine.against(args.engine_against)
         return merge_into(path, result, "section engine", measure)
     if args.only == "rl_env":
         import rl_env

@@ -18,6 +18,8 @@ double-precision flops per cycle (two 8-wide FMA units) at the clock /proc/cpuin
 
     python bench/engine.py            # prints the section; `python bench/bench.py --only engine`
                                       # merges it into bench/results/bench.json
+    python bench/engine.py --against REV   # also the engine of git revision REV, side by side
+                                      # (bench.py: --engine-against REV)
 """
 from __future__ import annotations
 
@@ -212,6 +214,78 @@ def deep_decisions(beliefs, n_beliefs: int = 20, repeats: int = 5) -> list[dict]
     return rows
 
 
+#: the engine's cases of :func:`against`: children per parent, parents per vehicle, and the
+#: turn rates (shared by all parents, or a row per parent: a deep search's held levels
+#: repeat three values, the cross-entropy planner's samples are all distinct)
+AGAINST_CASES = (("LSLA l=4, m=7 leaf level", 7, 343, "shared"),
+                 ("LSLA l=3, m=3 leaf level", 3, 343, "shared"),
+                 ("a tree search's held level (m=1, three turn rates)", 1, 1000, "held"),
+                 ("cem's samples (m=1, every turn rate distinct)", 1, 1000, "sampled"))
+
+
+def engine_at(rev: str):
+    """The engine module (``aoa_ipp.planners.lsla_kernel``) of git revision ``rev``: the
+    revision's ``aoa_ipp`` package extracted into a temporary directory under another name
+    (its imports are relative), compiled afresh."""
+    import atexit
+    import importlib
+    import shutil
+    import subprocess
+    import tarfile
+    import tempfile
+
+    root = Path(__file__).resolve().parents[1]
+    sha = subprocess.run(["git", "rev-parse", "--short", rev], cwd=root, check=True,
+                         capture_output=True, text=True).stdout.strip()
+    where = Path(tempfile.mkdtemp(prefix="aoa-engine-"))
+    atexit.register(shutil.rmtree, where, True)
+    archive = subprocess.run(["git", "archive", sha, "aoa_ipp"], cwd=root, check=True,
+                             capture_output=True).stdout
+    (where / "a.tar").write_bytes(archive)
+    with tarfile.open(where / "a.tar") as tar:
+        tar.extractall(where, filter="data")
+    name = f"aoa_ipp_{sha}"
+    (where / "aoa_ipp").rename(where / name)
+    sys.path.insert(0, str(where))
+    return sha, importlib.import_module(f"{name}.planners.lsla_kernel")
+
+
+def against(rev: str, vehicles: int = 50, repeats: int = 15) -> dict:
+    """ns per node of this engine against revision ``rev``'s, interleaved in one process, on
+    :data:`AGAINST_CASES` for ``vehicles`` vehicles' mid-run beliefs (the polynomial atan2
+    both, store_cov off); the outputs must be the same bits."""
+    sha, old = engine_at(rev)
+    beliefs = realistic_beliefs(vehicles)
+    heard = np.asarray(beliefs.heard, dtype=bool)
+    beacons = np.where(heard[..., None], beliefs.beacons, 0.0)
+    rng = np.random.default_rng(0)
+    rows = []
+    for label, m, parents, rates in AGAINST_CASES:
+        mean = np.repeat(beliefs.mean, parents, axis=0)
+        cov = np.repeat(beliefs.cov, parents, axis=0)
+        M = mean.shape[0]
+        if rates == "shared":
+            omegas = np.linspace(-MODEL.omega_max, MODEL.omega_max, m).reshape(1, m)
+        elif rates == "held":
+            omegas = np.linspace(-MODEL.omega_max, MODEL.omega_max, 3)[np.arange(M) % 3].reshape(M, 1)
+        else:
+            omegas = rng.uniform(-MODEL.omega_max, MODEL.omega_max, (M, m))
+        args = ((mean, cov, omegas, beacons, heard, parents)
+                + lsla_kernel.kernel_constants(MODEL, UKF, False) + (True, False))
+        same = all(a.tobytes() == b.tobytes() for a, b in
+                   zip(lsla_kernel.expand_nodes(*args), old.expand_nodes(*args)))
+        stats = interleaved({"engine": lambda: lsla_kernel.expand_nodes(*args),
+                             "before": lambda: old.expand_nodes(*args)}, repeats)
+        ns = {k: 1e9 * v["median_s"] / (M * m) for k, v in stats.items()}
+        rows.append({"case": label, "m": m, "nodes": M * m, "same_bits": bool(same),
+                     "ns_per_node": ns,
+                     "ns_per_node_p25_p75": {k: [1e9 * v["p25_s"] / (M * m), 1e9 * v["p75_s"] / (M * m)]
+                                            for k, v in stats.items()},
+                     "speedup": ns["before"] / ns["engine"]})
+    return {"revision": sha, "measured": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
+            "load_average": os.getloadavg(), "vehicles": vehicles, "rows": rows}
+
+
 def measure(vehicles: int = 50) -> dict:
     beliefs = realistic_beliefs(vehicles)
     leaf = leaf_level(beliefs)
@@ -227,6 +301,12 @@ def measure(vehicles: int = 50) -> dict:
 
 
 if __name__ == "__main__":
+    import argparse
     import json
 
-    print(json.dumps(measure(), indent=2))
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--against", metavar="REV", default=None,
+                    help="also time the engine of git revision REV side by side")
+    rev = ap.parse_args().against
+    print(json.dumps({"engine": measure(), **({"engine_against": against(rev)} if rev else {})},
+                     indent=2))

@@ -93,6 +93,14 @@ def rows(result: dict) -> list[Row]:
                            f"flops per node at {roof['flops_per_cycle']} flops/cycle and "
                            f"{roof['clock_ghz']:.2f} GHz = {roof['floor_ns_per_node']:.0f} ns (bench/engine.py)",
                            "-", f"{roof['ratio_to_floor']:.0f}x the floor", "-"))
+        ag = result.get("engine_against")
+        if ag:
+            cases = "; ".join(f"{r['case']}: {r['ns_per_node']['before']:.0f} -> "
+                              f"{r['ns_per_node']['engine']:.0f} ns, x{r['speedup']:.2f}"
+                              for r in ag["rows"])
+            out.append(Row("engine_against", f"the engine against revision {ag['revision']}'s, side by side "
+                           f"({cases}; the same bits: {all(r['same_bits'] for r in ag['rows'])})",
+                           "-", f"x{ag['rows'][0]['speedup']:.2f}", "-"))
         for r in eng["decisions"]:
             if r["case"] == "one vehicle":
                 ms = r["ms_per_decision"]
@@ -201,7 +209,7 @@ def _day(result: dict, section: str) -> str:
 #: sections README leaves to docs/PERFORMANCE.md: a comparison of two versions of the code,
 #: the analysis's details, the deep planners against their older 20 ms target (the engine's
 #: rows give their decision times against today's), the Gymnasium environment's throughput
-NOT_IN_README = {"sweep_speed", "analysis_speed", "deep", "rl_env"}
+NOT_IN_README = {"sweep_speed", "analysis_speed", "deep", "rl_env", "engine_against"}
 
 
 def readme_table(result: dict) -> str:
