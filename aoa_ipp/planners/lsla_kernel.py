@@ -327,6 +327,23 @@ def _chol_block(s, A, L, ok, n):
 
 
 @_njit_vector
+def _sigma_block(mu, L, out, raw, n):
+    """sigma(mu[:, t], L[:, :, t], out[:, :, t]) for t < n: the 7 sigma points of means and
+    Cholesky factors of (n + lambda) P, headings wrapped (``raw``: scratch of n)."""
+    for c in range(3):
+        for t in range(n):
+            out[0, c, t] = mu[c, t]
+        for k in range(3):
+            for t in range(n):
+                out[1 + k, c, t] = mu[c, t] + L[c, k, t]
+                out[4 + k, c, t] = mu[c, t] - L[c, k, t]
+    for s in range(7):
+        for t in range(n):
+            raw[t] = out[s, 2, t]
+        _wrap_block(raw, out[s, 2], n)
+
+
+@_njit_vector
 def _sym_det_block(Pb, P, det, n):
     """P = (Pb + Pb^T) / 2 and det[t] = det3(P[:, :, t]) for t < n."""
     for a in range(3):
@@ -499,17 +516,8 @@ def _expand_soa(mean, cov, omegas, beacons, heard, parents_per_run,
                 for b in range(3):
                     Cp[a, b, p] = cov[i0 + p, a, b]
         _chol_block(n_lam, Cp, Lp, pok, pb)
-        for c in range(3):
-            for p in range(pb):
-                par_pts[0, c, p] = mp[c, p]
-            for k in range(3):
-                for p in range(pb):
-                    par_pts[1 + k, c, p] = mp[c, p] + Lp[c, k, p]
-                    par_pts[4 + k, c, p] = mp[c, p] - Lp[c, k, p]
+        _sigma_block(mp, Lp, par_pts, raw, pb)
         for s in range(7):
-            for p in range(pb):
-                raw[p] = par_pts[s, 2, p]
-            _wrap_block(raw, par_pts[s, 2], pb)
             for c in range(3):
                 for p in range(pb):
                     par_pts[s, c, p] = par_pts[s, c, p] if pok[p] else 0.0
@@ -583,17 +591,7 @@ def _expand_soa(mean, cov, omegas, beacons, heard, parents_per_run,
                 _chol_block(n_lam, Pp, Lc, okr, nb)
                 for t in range(nb):
                     valid[t] = valid[t] & okr[t]
-                for c in range(3):
-                    for t in range(nb):
-                        X[0, c, t] = mu[c, t]
-                    for k in range(3):
-                        for t in range(nb):
-                            X[1 + k, c, t] = mu[c, t] + Lc[c, k, t]
-                            X[4 + k, c, t] = mu[c, t] - Lc[c, k, t]
-                for s in range(7):
-                    for t in range(nb):
-                        raw[t] = X[s, 2, t]
-                    _wrap_block(raw, X[s, 2], nb)
+                _sigma_block(mu, Lc, X, raw, nb)
             else:
                 for s in range(7):
                     for c in range(3):
