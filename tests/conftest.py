@@ -8,6 +8,7 @@ seconds. A single-process run (no ``-n``) compiles as it goes, as before.
 """
 from __future__ import annotations
 
+import os
 import subprocess
 import sys
 from pathlib import Path
@@ -21,10 +22,13 @@ def pytest_sessionstart(session):
         return
     if not getattr(config.option, "numprocesses", None) or getattr(config.option, "collectonly", False):
         return
+    from pipeline.execution import FAULT_ENV
     from tests._numba_warmup import GROUPS
 
+    env = {k: v for k, v in os.environ.items() if k != FAULT_ENV}  # no injected faults
     procs = [subprocess.Popen([sys.executable, "-m", "tests._numba_warmup", group], cwd=ROOT,
-                              stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+                              env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                              text=True)
              for group in GROUPS]
     for proc in procs:
         out, _ = proc.communicate()
