@@ -25,8 +25,9 @@ GROUPS = {
              ["planner=tree", "scenario.duration=20"]],
     "other": [["planner=cem", "scenario.duration=20"],
               ["scenario=s4", "planner=rig", "scenario.duration=20"],
-              ["estimator=pf", "planner.l=1", "scenario.duration=20"],
-              ["estimator=gsukf", "planner.l=1", "scenario.duration=20"]],
+              # straight: the estimators without a second compile of the look-ahead
+              ["estimator=pf", "planner=straight", "scenario.duration=20"],
+              ["estimator=gsukf", "planner=straight", "scenario.duration=20"]],
 }
 
 
