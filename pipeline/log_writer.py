@@ -93,8 +93,10 @@ def _time_ns(t: float) -> int:
 
 
 def _yaw_quaternion(yaw: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """(z, w) of the unit quaternion of a rotation by ``yaw`` about z."""
-    return np.sin(0.5 * yaw), np.cos(0.5 * yaw)
+    """(z, w) of the unit quaternion of a rotation by ``yaw`` about z (NaN for a non-finite
+    yaw, which a log may hold: no warning)."""
+    with np.errstate(invalid="ignore"):
+        return np.sin(0.5 * yaw), np.cos(0.5 * yaw)
 
 
 
