@@ -9,7 +9,8 @@ divides has no branch and LLVM vectorizes it across nodes; the look-ahead engine
 loops run over blocks of tree nodes, uses it. ``njit_inline`` is ``njit`` inlined into every
 caller at numba's level (``inline="always"``), for a small function called in such a loop,
 which it must not leave as a call; it then takes its caller's error model. Without numba,
-all three return the function unchanged and ``HAVE_NUMBA`` is False; callers with a numpy path use it then.
+all three return the function unchanged and ``HAVE_NUMBA`` is False; callers with a numpy
+path use it then.
 
 Numba checks each cached function against its own module's source only, not against the
 compiled functions it calls from other modules; so on import this module discards the cache
@@ -42,7 +43,6 @@ except ImportError:  # pragma: no cover - exercised only without numba installed
 
     njit_vector = njit
     njit_inline = njit
-
 
 
 #: the project's packages whose modules may hold compiled functions (beside this one's)

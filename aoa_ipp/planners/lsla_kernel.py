@@ -455,7 +455,7 @@ def _expand_soa(mean, cov, omegas, beacons, heard, parents_per_run,
             while q < n_seen and not _same(seen_w[q], w):
                 q += 1
             if q == n_seen:
-                q = n_seen % 8 if n_seen < 8 else (r * m + j) % 8
+                q = n_seen if n_seen < 8 else (r * m + j) % 8  # a free slot, else round robin
                 n_seen = min(n_seen + 1, 8)
                 seen_w[q] = w
                 seen_c[q] = math.cos(0.5 * T * w)
