@@ -20,6 +20,8 @@ import pytest
 from pipeline.log_format import run_file_name
 from pipeline.log_reader import read_run
 
+from ._plugin_site import install_plugin
+
 ROOT = Path(__file__).resolve().parent.parent
 PLUGIN = ROOT / "examples" / "plugin_planner"
 
@@ -31,12 +33,8 @@ def script(name: str) -> str:
 @pytest.fixture(scope="module")
 def plugin_env(tmp_path_factory):
     target = tmp_path_factory.mktemp("site")
-    subprocess.run([sys.executable, "-m", "pip", "install", "-q", "--no-deps",
-                    "--no-build-isolation", "--no-index", "--target", str(target), str(PLUGIN)],
-                   check=True, capture_output=True, text=True, timeout=300)
+    env = install_plugin(PLUGIN, target)
     assert (target / "aoa_weave" / "__init__.py").is_file()
-    env = {k: v for k, v in os.environ.items() if k not in ("HYDRA_FULL_ERROR",)}
-    env["PYTHONPATH"] = os.pathsep.join([str(target), env.get("PYTHONPATH", "")]).rstrip(os.pathsep)
     return env
 
 

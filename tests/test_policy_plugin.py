@@ -8,7 +8,6 @@ and runs gives the logged turn rates and estimates bit for bit.
 from __future__ import annotations
 
 import json
-import os
 import subprocess
 import sys
 from pathlib import Path
@@ -19,6 +18,8 @@ import pytest
 from pipeline.log_format import run_file_name
 from pipeline.log_reader import read_run
 
+from ._plugin_site import install_plugin
+
 ROOT = Path(__file__).resolve().parent.parent
 PLUGIN = ROOT / "examples" / "rl_policy"
 SHORT = ["scenario.duration=40", "scenario.window_s=10"]
@@ -27,12 +28,8 @@ SHORT = ["scenario.duration=40", "scenario.window_s=10"]
 @pytest.fixture(scope="module")
 def plugin_site(tmp_path_factory):
     target = tmp_path_factory.mktemp("site")
-    subprocess.run([sys.executable, "-m", "pip", "install", "-q", "--no-deps",
-                    "--no-build-isolation", "--no-index", "--target", str(target), str(PLUGIN)],
-                   check=True, capture_output=True, text=True, timeout=300)
+    env = install_plugin(PLUGIN, target)
     assert (target / "aoa_cem_policy" / "weights.npz").is_file()
-    env = {k: v for k, v in os.environ.items() if k != "HYDRA_FULL_ERROR"}
-    env["PYTHONPATH"] = os.pathsep.join([str(target), env.get("PYTHONPATH", "")]).rstrip(os.pathsep)
     return target, env
 
 
