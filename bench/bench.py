@@ -27,6 +27,9 @@ reported with each median.
     python bench/bench.py --only analysis --analysis-cell results/try  # on an existing cell
     python bench/bench.py --only rl_env   # the Gymnasium vector environment against
                                           # SyncVectorEnv, N = 1, 64, 1024 (bench/rl_env.py)
+    python bench/bench.py --only leaderboard  # `make leaderboard` itself, timed (about an
+                                          # hour; it rewrites docs/LEADERBOARD.md and its
+                                          # figures, as make does), merged
 """
 from __future__ import annotations
 
@@ -348,6 +351,50 @@ def bench_sweep(runs: int, workdir: Path, reps: int = 1):
     return result
 
 
+def bench_leaderboard(runs: int) -> dict:
+    """``make leaderboard RUNS=runs`` itself, timed: every planner on every scenario through
+    the real console scripts, the analysis, and docs/LEADERBOARD.md with its figures, written
+    where make writes them (so run it in a checkout whose documents may change). Refuses a
+    ``results/leaderboard`` that already holds cells: they would be resumed, not computed,
+    and the time would not be the board's. The load average is sampled every 30 s while it
+    runs."""
+    board = ROOT / "results" / "leaderboard"
+    if board.is_dir() and any(board.rglob("cell.json")):
+        raise SystemExit(f"bench: {board} already holds cells, which make leaderboard would "
+                         "resume instead of computing; move it away first")
+    loads: list[float] = []
+    stop = threading.Event()
+
+    def sample():
+        while not stop.wait(30.0):
+            loads.append(os.getloadavg()[0])
+
+    sampler = threading.Thread(target=sample, daemon=True)
+    sampler.start()
+    env = dict(os.environ, RERUN_ANALYTICS="0")
+    try:
+        wall, peak = run_measured(["make", "-C", str(ROOT), "leaderboard", f"RUNS={runs}"], env)
+    finally:
+        stop.set()
+        sampler.join()
+    sim_s = write_s = 0.0
+    cells = computed = 0
+    for cell_json in board.rglob("cell.json"):
+        record = json.loads(cell_json.read_text())
+        cells += 1
+        timing = record.get("timing", {})
+        sim_s += timing.get("simulate_s", 0.0)
+        write_s += timing.get("write_s", 0.0)
+        computed += sum(s.get("computed", 0) for s in record.get("sessions", []))
+    result = {"runs": runs, "cells": cells, "runs_computed": computed, "wall_s": wall,
+              "peak_rss_bytes": peak, "worker_simulate_s": sim_s, "worker_write_s": write_s,
+              "load_average_while_running": {
+                  "min": min(loads), "median": float(np.median(loads)), "max": max(loads),
+                  "samples": len(loads)} if loads else None}
+    print(f"  leaderboard: {cells} cells, {computed} runs computed, {wall / 60:.1f} min wall", flush=True)
+    return result
+
+
 def sweep_and_projection(result: dict, runs: int, workdir: Path | None, reps: int = 1) -> None:
     """``result["sweep"]`` (:func:`bench_sweep`, in ``workdir`` or a temporary directory;
     with ``reps`` > 1 ``result["sweep_replications"]``, the sweep over that many seeds) and
@@ -425,7 +472,8 @@ def main(argv=None):
     ap.add_argument("--replications", "--reps", dest="reps", type=int, default=1,
                     help="with --only replications: measure the sweep with this many replications "
                          "(10: `make sweep REPLICATIONS=10` itself) instead of projecting from one")
-    ap.add_argument("--only", choices=("deep", "replications", "engine", "analysis", "rl_env"), default=None,
+    ap.add_argument("--only", choices=("deep", "replications", "engine", "analysis", "rl_env", "leaderboard"),
+                    default=None,
                     help="run only this section and merge it into the existing bench.json")
     ap.add_argument("--engine-against", metavar="REV", default=None,
                     help="with --only engine: also time the engine of git revision REV side by side")
@@ -459,6 +507,12 @@ def main(argv=None):
             result["rl_env"] = rl_env.measure()
             stamp(result, "rl_env")
         return merge_into(path, result, "section rl_env", measure)
+    if args.only == "leaderboard":
+        def measure(result):
+            print(f"bench: make leaderboard RUNS={args.sweep_runs} itself", flush=True)
+            result["leaderboard"] = bench_leaderboard(args.sweep_runs)
+            stamp(result, "leaderboard")
+        return merge_into(path, result, "section leaderboard", measure)
     if args.only == "analysis":
         def measure(result):
             print("bench: reading and analysing a 100-run cell, old and new side by side", flush=True)

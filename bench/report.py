@@ -188,6 +188,14 @@ def rows(result: dict) -> list[Row]:
                        "bound)", f"<= {rp['target_s'] / 60:.0f} min",
                        f"{rp['kernel_bound_s'] / 60:.1f} min",
                        _verdict(rp["kernel_bound_s"] <= rp["target_s"])))
+    lb = result.get("leaderboard")
+    if lb:
+        band = lb.get("load_average_while_running")
+        spread = f", load {band['min']:.1f}-{band['max']:.1f} while it ran" if band else ""
+        out.append(Row("leaderboard", f"`make leaderboard` ({lb['cells']} cells x {lb['runs']} runs: the "
+                       "runs, their analysis and the document), wall", "<= 60 min",
+                       f"{lb['wall_s'] / 60:.1f} min ({lb['runs_computed']} runs computed{spread})",
+                       _verdict(lb["wall_s"] <= 3600)))
     return out
 
 
