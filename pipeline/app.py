@@ -44,7 +44,7 @@ from pathlib import Path
 
 from omegaconf import DictConfig
 
-EXIT_OK, EXIT_ERROR, EXIT_USAGE, EXIT_FAILED_RUNS, EXIT_INTERRUPTED = 0, 1, 2, 3, 130
+EXIT_OK, EXIT_ERROR, EXIT_USAGE, EXIT_FAILED_RUNS, EXIT_INTERRUPTED, EXIT_TERMINATED = 0, 1, 2, 3, 130, 143
 
 #: Hydra flags that print something and run no job: no precheck for them.
 _INFO_FLAGS = {"--help", "-h", "--hydra-help", "--info", "-i", "--cfg", "-c", "--version",
@@ -75,6 +75,8 @@ EXIT_STATUS = {
                 "config's runs; nothing written",
     EXIT_FAILED_RUNS: "some runs failed (listed in each cell's cell.json)",
     EXIT_INTERRUPTED: "interrupted (Ctrl-C); the same command resumes",
+    EXIT_TERMINATED: "terminated (SIGTERM: kill, a batch scheduler's cancel or time limit); the "
+                     "same command resumes",
 }
 
 #: The session of the current ``aoa-run`` process; None when the task runs elsewhere
@@ -177,13 +179,14 @@ def main(argv: list[str] | None = None) -> int:
     session = _SESSION
     interrupted = []
 
-    def on_sigint(signum, frame):
-        # Remember the Ctrl-C even if the KeyboardInterrupt lands where a library swallows
-        # it (the workers exit on the same signal, and their broken pool can be seen first).
+    def on_signal(signum, frame):
+        # Remember the Ctrl-C (or SIGTERM) even if the KeyboardInterrupt lands where a
+        # library swallows it (on Ctrl-C the workers exit on the same signal, and their
+        # broken pool can be seen first).
         interrupted.append(signum)
         raise KeyboardInterrupt
 
-    previous_handler = _install_sigint(on_sigint)
+    previous_handlers = _install_handlers(on_signal)
     try:
         hydra_main()
     except SystemExit as exc:
@@ -193,12 +196,16 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         interrupted.append(signal.SIGINT)
     finally:
-        _install_sigint(previous_handler)
+        _install_handlers(previous_handlers)
         sys.argv = saved_argv
         _SESSION = None
         if interrupted:
+            _stop_workers()
             session.close(wait=False)
         session.close()
+    if signal.SIGTERM in interrupted:
+        _error("terminated; run the same command again to resume")
+        return EXIT_TERMINATED
     if interrupted:
         _error("interrupted; run the same command again to resume")
         return EXIT_INTERRUPTED
@@ -275,11 +282,31 @@ def _dry_run(checked, recompute: bool) -> int:
     return EXIT_OK
 
 
-def _install_sigint(handler):
-    """Install a SIGINT handler (main thread only); returns the previous one."""
+#: the signals that stop a sweep: Ctrl-C, and SIGTERM (``kill``, a batch scheduler's cancel
+#: or time limit)
+STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM)
+
+
+def _install_handlers(handler):
+    """Install ``handler`` for every signal of :data:`STOP_SIGNALS` (main thread only; a
+    dict from signal to handler installs each its own); returns the previous handlers."""
     if handler is None or threading.current_thread() is not threading.main_thread():
         return None
-    return signal.signal(signal.SIGINT, handler)
+    own = handler if isinstance(handler, dict) else dict.fromkeys(STOP_SIGNALS, handler)
+    return {sig: signal.signal(sig, h) for sig, h in own.items() if h is not None}
+
+
+def _stop_workers() -> None:
+    """Terminate this process's worker processes after an interruption. Ctrl-C in a terminal
+    reaches them too (and they exit quietly); a signal to aoa-run alone (``kill PID``,
+    SIGTERM from a scheduler) does not, and a worker would finish its batch, or hang in it,
+    after aoa-run stopped — and hold up aoa-run's own exit, which waits for its pool."""
+    import multiprocessing
+
+    for child in multiprocessing.active_children():
+        child.terminate()
+    for child in multiprocessing.active_children():
+        child.join(timeout=10)
 
 
 if __name__ == "__main__":
