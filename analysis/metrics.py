@@ -887,7 +887,10 @@ def _nis_band(c: CellData) -> list[float]:
 def _nis_outside_99(c: CellData) -> float:
     """Share of measured steps whose NIS exceeds its chi-square 99 % point (0.01 expected)."""
     nis, dof = _nis(c)
-    return float(np.mean(nis > chi2_ppf(0.99, dof)))
+    # chi2_ppf of each distinct dof (a few beacon counts) instead of every step's: the same
+    # values, a hundred thousand fewer gammaincinv evaluations per cell
+    values, where = np.unique(dof, return_inverse=True)
+    return float(np.mean(nis > chi2_ppf(0.99, values)[where.reshape(dof.shape)]))
 
 
 # --------------------------------------------------------------------------- the table

@@ -438,6 +438,9 @@ def test_nis_metrics_of_a_consistent_filter_against_chi_square():
     assert per_dof == pytest.approx(np.nansum(nis) / dof.sum())
     n = int((dof > 0).sum())
     assert abs(M.METRICS["nis_outside_99_fraction"].compute(c) - 0.01) < 4 * np.sqrt(0.01 * 0.99 / n)
+    measured = dof > 0  # and exactly scipy's 99 % point of every measured step's own dof
+    assert M.METRICS["nis_outside_99_fraction"].compute(c) == np.mean(
+        nis[measured] > stats.chi2.ppf(0.99, dof[measured]))
     # an overconfident filter (innovations twice as large as it thinks) leaves the band
     assert M.METRICS["nis_per_dof"].compute(_cell_with_nis(4 * nis, dof)) > hi
 
