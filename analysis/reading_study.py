@@ -171,13 +171,14 @@ def load_values(root: Path, slide_s: float) -> list[int]:
     return seeds
 
 
-def table(root: Path, slide_s: float = R.DEFAULT_SLIDE_S) -> list[dict]:
-    """One row per combination: the median over seeds of each claim's value, its distance,
-    and the score (largest distance over the claims with a value)."""
+def table(root: Path, slide_s: float = R.DEFAULT_SLIDE_S, eq7_forms=None, turns=None) -> list[dict]:
+    """One row per combination (only the Eq. 7 forms ``eq7_forms`` and turn readings
+    ``turns`` if given): the median over seeds of each claim's value, its distance, and the
+    score (largest distance over the claims with a value)."""
     seeds = load_values(root, slide_s)
     rows = []
-    for metric, turn, eq7, settling in itertools.product(METRIC_READINGS, TURNS, EQ7,
-                                                         M.SETTLING_DEFINITIONS):
+    for metric, turn, eq7, settling in itertools.product(METRIC_READINGS, turns or TURNS,
+                                                         eq7_forms or EQ7, M.SETTLING_DEFINITIONS):
         per_seed = [claim_values(root, s, turn, eq7, metric, settling) for s in seeds]
         row = {"metric": metric, "turn": turn, "eq7": eq7, "settling": settling,
                "seeds": len(seeds), "values": {}, "distances": {}}
@@ -243,6 +244,8 @@ def main(argv=None) -> int:
     t.add_argument("--slide-s", type=float, default=R.DEFAULT_SLIDE_S,
                    help="sliding window of the W reading's settling time, s")
     t.add_argument("--json", metavar="PATH")
+    t.add_argument("--eq7", nargs="+", choices=EQ7, help="only the rows of these Eq. 7 forms")
+    t.add_argument("--turns", nargs="+", choices=TURNS, help="only the rows of these turn readings")
     args = p.parse_args(argv)
     if args.what == "run":
         override = {k: n for k, n in (("rig", args.rig_runs), ("lsla", args.lsla_runs)) if n}
@@ -252,7 +255,7 @@ def main(argv=None) -> int:
             if not args.dry_run:
                 subprocess.run(cmd, check=False)
         return 0
-    rows = table(Path(args.root), args.slide_s)
+    rows = table(Path(args.root), args.slide_s, args.eq7, args.turns)
     print(to_markdown(rows), end="")
     if args.json:
         Path(args.json).write_text(json.dumps(rows, indent=1))

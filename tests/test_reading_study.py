@@ -2,10 +2,12 @@
 closed forms, and every command line of its grid is a valid aoa-run configuration."""
 from __future__ import annotations
 
+import json
 import math
 
 import pytest
 
+from analysis import metrics as M
 from analysis import reading_study as S
 from pipeline.precheck import precheck
 
@@ -43,3 +45,16 @@ def test_the_cell_filters_and_the_linear_eq7_form(tmp_path):
          "runner.workers=1", f"out={S.cell_dir(tmp_path, s, 's4', 'lsla', 'eq1', eq7)}", *extra]
         for s in (0, 1) for eq7, extra in (("given", []), ("linear", ["scenario.range_law=linear"]))]
     assert precheck(cmds[1][1:])[0]["scenario"]["range_law"] == "linear"
+
+
+def test_table_rows_of_chosen_readings_only(tmp_path, capsys):
+    """``table --eq7 --turns`` keeps the rows of those readings (every metric and settling
+    definition of each), in the table and in its JSON."""
+    out = tmp_path / "rows.json"
+    assert S.main(["table", str(tmp_path), "--eq7", "given", "--turns", "arc_over_T",
+                    "--json", str(out)]) == 0
+    rows = json.loads(out.read_text())
+    assert {(r["eq7"], r["turn"]) for r in rows} == {("given", "arc_over_T")}
+    assert len(rows) == len(S.METRIC_READINGS) * len(M.SETTLING_DEFINITIONS)
+    lines = [s for s in capsys.readouterr().out.splitlines() if s.startswith("| W ") or s.startswith("| A ")]
+    assert len(lines) == len(rows) and all(" | arc_over_T | given | " in s for s in lines)
