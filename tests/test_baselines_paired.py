@@ -1,10 +1,15 @@
 """The paired baseline check (analysis/baselines.py) on cells written by the real pipeline.
 
-Small scenario-1 cells (32 runs of 80 s, final window 30 s, LSLA l = 1, m = 3) are run by
-``aoa-run`` (one worker: the cells are what matters here, not the pool), analysed by
+Small scenario-1 cells (32 runs of 80 s, final window 30 s, LSLA l = 1, m = 3) are written
+by the pipeline (one worker: the cells are what matters here, not the pool), analysed by
 ``aoa-analyze`` and written as a baseline by the real ``write``; the analysis and the
 baseline commands are called through their ``main`` in this process (``make check`` runs the
-same ``main`` as a script).
+same ``main`` as a script). The baseline's cell is run by the ``aoa-run`` console script;
+the other cells by what ``aoa-run`` does for a cell, in this process and on one shared pool
+(its precheck composes and resolves the command line, :func:`pipeline.runner.run_cell` runs
+it), which saves a process start, a Hydra start and a pool start per cell. The same
+command line run both ways must give identical cells: the "again" cell, run in-process,
+is checked as identical to the baseline written from the console script's cell.
 A change of the science moves every run the same way; run i sees the same beacons and
 noises in every cell of the same seed, so the paired shift is measured with an interval
 much narrower than a cell's sampling spread: sigma2 +47 %, q x1.2 and the UKF's alpha =
@@ -42,18 +47,40 @@ VARIANTS = {
 }
 
 
+def _run_like_aoa_run(argv: list[str], session) -> None:
+    """The one cell of the ``aoa-run`` command line ``argv`` as aoa-run runs it: composed
+    and resolved by its precheck, run by :func:`pipeline.runner.run_cell` in the cell's
+    directory with the cell's overrides recorded (what aoa-run's Hydra task does), on
+    ``session``'s pool."""
+    from pipeline.precheck import precheck_cells
+    from pipeline.runner import run_cell
+
+    cell, = precheck_cells(argv, whole_sweeps=True)
+    result = run_cell(cell.config, cell.directory, session=session,
+                      overrides=list(cell.overrides))
+    assert result.ok == RUNS and result.failed == 0, result
+
+
 @pytest.fixture(scope="module")
 def cells(tmp_path_factory):
     """variant -> its results root (one cell, ``cell``, analysed); and the baseline dir."""
+    from pipeline.runner import Session
+
     top = tmp_path_factory.mktemp("paired")
     roots = {}
-    for name, extra in VARIANTS.items():
-        root = top / name
-        res = aoa_run(*CELL, *extra, f"out={root / 'cell'}", cwd=top, timeout=600)
-        assert res.returncode == 0, res.stdout + res.stderr
+    with Session() as session:
+        for name, extra in VARIANTS.items():
+            root = top / name
+            argv = [*CELL, *extra, f"out={root / 'cell'}"]
+            if name == "base":  # through the console script
+                res = aoa_run(*argv, cwd=top, timeout=600)
+                assert res.returncode == 0, res.stdout + res.stderr
+            else:
+                _run_like_aoa_run(argv, session)
+            roots[name] = root
+    for name, root in roots.items():
         code, out, err = run_main(analyze_main, [root, "--no-figures", "--bootstrap", "0"])
         assert code == 0, out + err
-        roots[name] = root
     base = top / "baselines"
     code, out, err = run_main(BL.main, ["write", roots["base"], base])
     assert code == 0, out + err
