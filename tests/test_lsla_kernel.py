@@ -1,5 +1,7 @@
 """The compiled tree-level kernel computes the same UKF as aoa_ipp.ukf (the numpy reference)."""
 import functools
+import hashlib
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -118,35 +120,59 @@ def test_per_parent_turn_rates_equal_shared_ones():
 def every_bearing_kernel():
     """The engine as it was before the shared-bearing shortcut: an atan2 for every sigma
     point and beacon (the kernel module's source with the shortcut's condition made false in
-    both implementations), compiled as the kernel is. Built and compiled once per process
-    (uncached, a compile costs tens of seconds; the tests that use it only call it)."""
+    both implementations), compiled as the kernel is. Built once per process; its machine
+    code is cached on disk like the kernel's (:func:`recompiled_kernel`), so only the first
+    run on a machine (or after a change to a compiled module) pays the compile, tens of
+    seconds."""
     return recompiled_kernel({"if _same(dx, dx0) and _same(dy, dy0):": "if False:"}).expand_level
+
+
+#: where :func:`recompiled_kernel` writes the modified sources (numba caches beside them)
+RECOMPILED_DIR = Path(__file__).resolve().parent / "__pycache__" / "recompiled"
 
 
 def recompiled_kernel(replacements: dict):
     """The kernel module compiled again from its source with ``replacements`` (text: text,
-    each present), with the project's numba options but not cached (the module has no file
-    to cache beside)."""
-    import inspect
-    import types
+    each present), with the project's numba options (its own decorators, cache included).
 
+    The modified source is written to a file of :data:`RECOMPILED_DIR` and imported from
+    there as a module of ``aoa_ipp.planners`` (its relative imports resolve as the
+    kernel's), so that numba caches its machine code beside it. Numba checks a cached
+    function only against its own file, not against the compiled functions it calls from
+    other modules (aoa_ipp/_numba.py); so the file's name holds the digest of the modified
+    source and of the source of every compiled module of the project: after a change to any
+    of them the name is another one and the kernel is compiled afresh (the files of the
+    older name are removed)."""
+    import importlib.util
+    import inspect
+    import os
+    import sys
+
+    from aoa_ipp import _numba
     from aoa_ipp.planners import lsla_kernel
 
     source = inspect.getsource(lsla_kernel)
-    decorator = "from .._numba import HAVE_NUMBA, njit as _njit, njit_vector as _njit_vector"
-    uncached = ("import numba\nfrom aoa_ipp._numba import NJIT_OPTIONS, NJIT_VECTOR_OPTIONS\n"
-                "HAVE_NUMBA = True\n"
-                "_njit = numba.njit(**{**NJIT_OPTIONS, 'cache': False})\n"
-                "_njit_vector = numba.njit(**{**NJIT_VECTOR_OPTIONS, 'cache': False})")
-    assert source.count(decorator) == 1
-    source = source.replace(decorator, uncached)
     for old, new in replacements.items():
         assert old in source
         source = source.replace(old, new)
-    module = types.ModuleType("lsla_kernel_recompiled")
-    module.__file__ = "<recompiled kernel>"
-    module.__package__ = "aoa_ipp.planners"
-    exec(compile(source, module.__file__, "exec"), module.__dict__)
+    which = hashlib.sha256(repr(sorted(replacements.items())).encode()).hexdigest()[:8]
+    digest = hashlib.sha256(source.encode())
+    for path in _numba.compiled_sources():
+        digest.update(path.name.encode() + b"\0" + path.read_bytes() + b"\0")
+    stem = f"lsla_kernel_{which}_{digest.hexdigest()[:16]}"
+    path = RECOMPILED_DIR / f"{stem}.py"
+    if not path.is_file() or path.read_text(encoding="utf-8") != source:
+        RECOMPILED_DIR.mkdir(parents=True, exist_ok=True)
+        for old in RECOMPILED_DIR.glob(f"lsla_kernel_{which}_*.py"):  # best effort
+            for f in [old, *RECOMPILED_DIR.glob(f"__pycache__/{old.stem}.*")]:
+                f.unlink(missing_ok=True)
+        tmp = path.with_name(f"{stem}.{os.getpid()}.tmp")  # atomic: xdist workers share it
+        tmp.write_text(source, encoding="utf-8")
+        os.replace(tmp, path)
+    spec = importlib.util.spec_from_file_location(f"aoa_ipp.planners.{stem}", path)
+    module = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = module  # a cached function's environment is found by its name
+    spec.loader.exec_module(module)
     return module
 
 
