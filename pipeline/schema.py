@@ -385,13 +385,31 @@ def _spec_of(group: str, name: Any):
         raise ConfigError(f"{group}.name", str(exc)) from None
 
 
+#: (root schema, ((group, option schema), ...)) -> the OmegaConf node of the root schema
+#: with those options: built once (OmegaConf.merge copies it, it is never changed)
+_TYPED_SCHEMAS: dict = {}
+
+
+def _typed_schema(root, chosen: tuple):
+    """The OmegaConf node of the ``root`` schema whose groups hold the ``chosen`` option
+    schemas, as :func:`_typed` merges a config into it (cached per schema classes)."""
+    key = (root, chosen)
+    schema = _TYPED_SCHEMAS.get(key)
+    if schema is None:
+        schema = OmegaConf.structured(root)
+        for group, option in chosen:
+            schema[group] = OmegaConf.structured(option)
+        _TYPED_SCHEMAS[key] = schema
+    return schema
+
+
 def _typed(container: dict) -> dict:
     """Merge a plain container into the schemas: unknown keys, types and missing values are
     checked, values normalized (ints in float fields become floats), defaults filled in."""
     for key in container:
         if key not in TOP_KEYS:
             raise ConfigError(str(key), f"unknown key (expected one of {', '.join(TOP_KEYS)})")
-    schema = OmegaConf.structured(root_schema())
+    chosen = []
     for group in CHOSEN_BY_NAME:
         node = container.get(group)
         if isinstance(node, Mapping) and "name" not in node and group in DEFAULT_OPTION:
@@ -401,9 +419,9 @@ def _typed(container: dict) -> dict:
             raise ConfigError(group, f"must be a {group} config (choose one with {group}=<name>: "
                               f"{names})")
         _spec_of(group, node.get("name"))
-        schema[group] = OmegaConf.structured(option_schema(group, node["name"]))
+        chosen.append((group, option_schema(group, node["name"])))
     try:
-        typed = OmegaConf.merge(schema, container)
+        typed = OmegaConf.merge(_typed_schema(root_schema(), tuple(chosen)), container)
         return OmegaConf.to_container(typed, resolve=True, throw_on_missing=True,
                                       enum_to_str=True)
     except oc_errors.OmegaConfBaseException as exc:
