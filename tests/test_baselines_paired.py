@@ -31,7 +31,7 @@ import pytest
 from analysis import baselines as BL
 from analysis import metrics as M
 from analysis.cli import main as analyze_main
-from tests.reliability._util import run_main
+from tests.reliability._util import run_like_aoa_run, run_main
 from tests.test_pipeline_e2e import aoa_run
 
 RUNS = 32
@@ -45,20 +45,6 @@ VARIANTS = {
     "alpha": ["estimator.alpha=1e-3"],
     "seed1": ["seed=1"],                            # other noises: donor of flipped runs
 }
-
-
-def _run_like_aoa_run(argv: list[str], session) -> None:
-    """The one cell of the ``aoa-run`` command line ``argv`` as aoa-run runs it: composed
-    and resolved by its precheck, run by :func:`pipeline.runner.run_cell` in the cell's
-    directory with the cell's overrides recorded (what aoa-run's Hydra task does), on
-    ``session``'s pool."""
-    from pipeline.precheck import precheck_cells
-    from pipeline.runner import run_cell
-
-    cell, = precheck_cells(argv, whole_sweeps=True)
-    result = run_cell(cell.config, cell.directory, session=session,
-                      overrides=list(cell.overrides))
-    assert result.ok == RUNS and result.failed == 0, result
 
 
 @pytest.fixture(scope="module")
@@ -76,7 +62,8 @@ def cells(tmp_path_factory):
                 res = aoa_run(*argv, cwd=top, timeout=600)
                 assert res.returncode == 0, res.stdout + res.stderr
             else:
-                _run_like_aoa_run(argv, session)
+                result = run_like_aoa_run(argv, session)
+                assert result.ok == RUNS and result.failed == 0, result
             roots[name] = root
     for name, root in roots.items():
         code, out, err = run_main(analyze_main, [root, "--no-figures", "--bootstrap", "0"])

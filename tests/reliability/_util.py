@@ -81,6 +81,23 @@ def kill_group(proc: subprocess.Popen, timeout: float = 30.0) -> None:
         time.sleep(0.02)
 
 
+def run_like_aoa_run(argv, session=None):
+    """The one cell of the ``aoa-run`` command line ``argv`` (overrides, no ``-m``) as
+    aoa-run runs it, in this process: composed and resolved by aoa-run's precheck
+    (:func:`pipeline.precheck.precheck_cells`), then run by :func:`pipeline.runner.run_cell`
+    in the cell's directory with the cell's overrides recorded, as aoa-run's Hydra task
+    does; on ``session``'s pool (a :class:`pipeline.runner.Session`, so that several cells
+    share one) or a pool of its own. Saves a process start, a Hydra start and, with a
+    shared session, a pool start per cell; for tests whose subject is the cells, not the
+    console script. Returns the :class:`pipeline.runner.CellResult`."""
+    from pipeline.precheck import precheck_cells
+    from pipeline.runner import run_cell
+
+    cell, = precheck_cells([str(a) for a in argv], whole_sweeps=True)
+    return run_cell(cell.config, cell.directory, session=session,
+                    overrides=list(cell.overrides))
+
+
 def record(cell: Path) -> dict:
     return json.loads((Path(cell) / "cell.json").read_text())
 
