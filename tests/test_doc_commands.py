@@ -14,10 +14,10 @@ cheapest way that still runs the real entry point on the command's own arguments
 - any other ``python -m MODULE`` / ``python SCRIPT``: the module or script exists and its
   ``--help`` exits 0;
 - README.md's own sequence (a first result, then "Using it") runs for real at a small size
-  (4 runs of 30 s, the fewest runs a config accepts, added to each ``aoa-run``; a sweep's
-  cell directories, which Hydra names by their overrides, are renamed to the names the
-  full-size command gives), so that every ``aoa-analyze``, ``aoa-view`` and ``compare``
-  there finds the directories the commands before it wrote.
+  (4 runs of 20 s with a 10 s final window, the fewest runs a config accepts, added to each
+  ``aoa-run``; a sweep's cell directories, which Hydra names by their overrides, are renamed
+  to the names the full-size command gives), so that every ``aoa-analyze``, ``aoa-view``
+  and ``compare`` there finds the directories the commands before it wrote.
 
 Commands that need what a test cannot have (a Dask scheduler, Slurm, ``pip install``, a
 plugin that is not installed, a background ``&`` job) are checked by their dry run only,
@@ -38,7 +38,7 @@ import pytest
 ROOT = Path(__file__).resolve().parents[1]
 BIN = Path(sys.executable).parent
 #: added to every aoa-run of README.md's sequence: a small size of the same cells
-SMALL = ["runs=4", "scenario.duration=30", "scenario.window_s=10", "runner.progress=log"]
+SMALL = ["runs=4", "scenario.duration=20", "scenario.window_s=10", "runner.progress=log"]
 SKIP_PROGRAMS = {"pip", "dask", "rerun", "ls", "git", "cd", "mkdir", "export", "echo"}
 
 
@@ -177,7 +177,7 @@ def drop_small_from_cell_names(root: Path) -> None:
 
 
 def test_readme_sequence_runs_at_a_small_size(tmp_path):
-    """README.md's first result and "Using it", in order, for real: 4 runs of 30 s."""
+    """README.md's first result and "Using it", in order, for real: 4 runs of 20 s."""
     run_env = dict(os.environ, PATH=f"{BIN}{os.pathsep}{os.environ['PATH']}", RERUN_ANALYTICS="0")
     run_env.pop("DISPLAY", None)
     done = 0
