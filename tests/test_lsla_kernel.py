@@ -131,6 +131,24 @@ def every_bearing_kernel():
 RECOMPILED_DIR = Path(__file__).resolve().parent / "__pycache__" / "recompiled"
 
 
+def _write_once(directory: Path, stem: str, which: str, source: str) -> Path:
+    """``directory/stem.py`` holding ``source``, written atomically unless it already does
+    (pytest-xdist workers share it); the files of older names of the same replacements
+    and their numba caches are removed first."""
+    import os
+
+    path = directory / f"{stem}.py"
+    if not path.is_file() or path.read_text(encoding="utf-8") != source:
+        directory.mkdir(parents=True, exist_ok=True)
+        for old in directory.glob(f"lsla_kernel_{which}_*.py"):  # best effort
+            for f in [old, *directory.glob(f"__pycache__/{old.stem}.*")]:
+                f.unlink(missing_ok=True)
+        tmp = path.with_name(f"{stem}.{os.getpid()}.tmp")
+        tmp.write_text(source, encoding="utf-8")
+        os.replace(tmp, path)
+    return path
+
+
 def recompiled_kernel(replacements: dict):
     """The kernel module compiled again from its source with ``replacements`` (text: text,
     each present), with the project's numba options (its own decorators, cache included).
@@ -145,8 +163,8 @@ def recompiled_kernel(replacements: dict):
     older name are removed)."""
     import importlib.util
     import inspect
-    import os
     import sys
+    import tempfile
 
     from aoa_ipp import _numba
     from aoa_ipp.planners import lsla_kernel
@@ -160,15 +178,11 @@ def recompiled_kernel(replacements: dict):
     for path in _numba.compiled_sources():
         digest.update(path.name.encode() + b"\0" + path.read_bytes() + b"\0")
     stem = f"lsla_kernel_{which}_{digest.hexdigest()[:16]}"
-    path = RECOMPILED_DIR / f"{stem}.py"
-    if not path.is_file() or path.read_text(encoding="utf-8") != source:
-        RECOMPILED_DIR.mkdir(parents=True, exist_ok=True)
-        for old in RECOMPILED_DIR.glob(f"lsla_kernel_{which}_*.py"):  # best effort
-            for f in [old, *RECOMPILED_DIR.glob(f"__pycache__/{old.stem}.*")]:
-                f.unlink(missing_ok=True)
-        tmp = path.with_name(f"{stem}.{os.getpid()}.tmp")  # atomic: xdist workers share it
-        tmp.write_text(source, encoding="utf-8")
-        os.replace(tmp, path)
+    try:
+        path = _write_once(RECOMPILED_DIR, stem, which, source)
+    except OSError:  # a checkout that cannot be written: the temporary directory
+        path = _write_once(Path(tempfile.gettempdir()) / "aoa-ipp-recompiled", stem, which,
+                           source)
     spec = importlib.util.spec_from_file_location(f"aoa_ipp.planners.{stem}", path)
     module = importlib.util.module_from_spec(spec)
     sys.modules[spec.name] = module  # a cached function's environment is found by its name
