@@ -20,7 +20,7 @@ from analysis.load import load_cell
 from aoa_ipp.simulate import simulate
 from pipeline.build import build_estimator, build_planner, build_scenario
 from pipeline.schema import resolve
-from pipeline.runner import run_cell
+from pipeline.runner import Session, run_cell
 
 ROOT = Path(__file__).resolve().parents[1]
 RUNS, WINDOW, DURATION = 16, 50.0, 150.0
@@ -36,12 +36,13 @@ def config(out, planner, seed=0, runs=RUNS):
 def cells(tmp_path_factory):
     root = tmp_path_factory.mktemp("compare")
     made = {}
-    for name, planner, seed in (("lsla", {"name": "lsla", "l": 2, "m": 3}, 0),
-                                ("straight", {"name": "straight"}, 0),
-                                ("lsla_seed1", {"name": "lsla", "l": 2, "m": 3}, 1)):
-        cfg = config(root / name, planner, seed)
-        run_cell(cfg, root / name)
-        made[name] = (root / name, cfg)
+    with Session() as session:  # one pool for the three cells
+        for name, planner, seed in (("lsla", {"name": "lsla", "l": 2, "m": 3}, 0),
+                                    ("straight", {"name": "straight"}, 0),
+                                    ("lsla_seed1", {"name": "lsla", "l": 2, "m": 3}, 1)):
+            cfg = config(root / name, planner, seed)
+            run_cell(cfg, root / name, session=session)
+            made[name] = (root / name, cfg)
     return made
 
 
