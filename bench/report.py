@@ -35,6 +35,8 @@ class Row:
     target: str
     measured: str
     verdict: str
+    #: False for a row only docs/PERFORMANCE.md shows (a detail of the row above it)
+    readme: bool = True
 
 
 def _ms(s):
@@ -92,7 +94,7 @@ def rows(result: dict) -> list[Row]:
             out.append(Row("engine", f"the same against the floor: {roof['flops_per_node']['total']:.0f} "
                            f"flops per node at {roof['flops_per_cycle']} flops/cycle and "
                            f"{roof['clock_ghz']:.2f} GHz = {roof['floor_ns_per_node']:.0f} ns (bench/engine.py)",
-                           "-", f"{roof['ratio_to_floor']:.0f}x the floor", "-"))
+                           "-", f"{roof['ratio_to_floor']:.0f}x the floor", "-", readme=False))
         ag = result.get("engine_against")
         if ag:
             cases = "; ".join(f"{r['case']}: {r['ns_per_node']['before']:.0f} -> "
@@ -192,9 +194,9 @@ def rows(result: dict) -> list[Row]:
     if lb:
         band = lb.get("load_average_while_running")
         spread = f", load {band['min']:.1f}-{band['max']:.1f} while it ran" if band else ""
-        out.append(Row("leaderboard", f"`make leaderboard` ({lb['cells']} cells x {lb['runs']} runs: the "
-                       "runs, their analysis and the document), wall", "<= 60 min",
-                       f"{lb['wall_s'] / 60:.1f} min ({lb['runs_computed']} runs computed{spread})",
+        out.append(Row("leaderboard", f"`make leaderboard` ({lb['cells']} cells x {lb['runs']} runs, "
+                       "analysis, document), wall", "<= 60 min",
+                       f"{lb['wall_s'] / 60:.1f} min ({lb['runs_computed']} runs{spread})",
                        _verdict(lb["wall_s"] <= 3600)))
     return out
 
@@ -222,7 +224,7 @@ NOT_IN_README = {"sweep_speed", "analysis_speed", "deep", "rl_env", "engine_agai
 
 def readme_table(result: dict) -> str:
     """The rows of the most recent day in bench.json, with that one date."""
-    all_rows = [r for r in rows(result) if r.section not in NOT_IN_README]
+    all_rows = [r for r in rows(result) if r.readme and r.section not in NOT_IN_README]
     day = max(_day(result, r.section) for r in all_rows)
     lines = ["| measure | target | measured | verdict | load |", "|---|---|---|---|---|"]
     lines += [f"| {r.measure} | {r.target} | {r.measured} | {r.verdict} | "
