@@ -318,6 +318,21 @@ def run_measured(cmd, env=None):
     return time.perf_counter() - t0, peak
 
 
+def cell_seconds(root: Path) -> tuple[float, float, int, int]:
+    """Worker seconds simulating and writing, summed over the cells under ``root`` (their
+    cell.json ``timing``), the number of cells and the runs their sessions computed."""
+    sim_s = write_s = 0.0
+    cells = computed = 0
+    for cell_json in root.rglob("cell.json"):
+        record = json.loads(cell_json.read_text())
+        cells += 1
+        timing = record.get("timing", {})
+        sim_s += timing.get("simulate_s", 0.0)
+        write_s += timing.get("write_s", 0.0)
+        computed += sum(s.get("computed", 0) for s in record.get("sessions", []))
+    return sim_s, write_s, cells, computed
+
+
 def bench_sweep(runs: int, workdir: Path, reps: int = 1):
     """The Tables 2-3 sweep through the real console scripts, then its analysis — what
     ``make sweep RUNS=runs REPLICATIONS=reps`` runs (``reps`` > 1: a sweep over
@@ -330,11 +345,7 @@ def bench_sweep(runs: int, workdir: Path, reps: int = 1):
                                        f"runs={runs}", f"out={out}", "runner.progress=log",
                                        *seeds], env)
     wall_an, peak_an = run_measured([str(bin_dir / "aoa-analyze"), str(out)], env)
-    sim_s = write_s = 0.0
-    for cell_json in out.rglob("cell.json"):
-        timing = json.loads(cell_json.read_text()).get("timing", {})
-        sim_s += timing.get("simulate_s", 0.0)
-        write_s += timing.get("write_s", 0.0)
+    sim_s, write_s, _, _ = cell_seconds(out)
     total = wall_run + wall_an
     cpu = sim_s + write_s
     result = {
@@ -377,15 +388,7 @@ def bench_leaderboard(runs: int) -> dict:
     finally:
         stop.set()
         sampler.join()
-    sim_s = write_s = 0.0
-    cells = computed = 0
-    for cell_json in board.rglob("cell.json"):
-        record = json.loads(cell_json.read_text())
-        cells += 1
-        timing = record.get("timing", {})
-        sim_s += timing.get("simulate_s", 0.0)
-        write_s += timing.get("write_s", 0.0)
-        computed += sum(s.get("computed", 0) for s in record.get("sessions", []))
+    sim_s, write_s, cells, computed = cell_seconds(board)
     result = {"runs": runs, "cells": cells, "runs_computed": computed, "wall_s": wall,
               "peak_rss_bytes": peak, "worker_simulate_s": sim_s, "worker_write_s": write_s,
               "load_average_while_running": {
