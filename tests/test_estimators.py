@@ -363,6 +363,41 @@ def test_gsukf_with_one_component_is_the_ukf_bit_for_bit():
             assert np.array_equal(getattr(a, f), getattr(b, f), equal_nan=True), f
 
 
+@pytest.mark.parametrize("grid", [3, 5])
+def test_gsukf_steps_a_one_gaussian_bank_alone_with_the_same_bits(grid):
+    """The narrow path (a run whose bank is one Gaussian steps it as a bank of width 1)
+    against the whole bank, its oracle: the same bits in every logged array, through steps
+    where every run is one Gaussian, where some are, and re-splits of a one-Gaussian bank
+    (seed 3 run 54 of scenario 2 collapses onto one component at k = 1 and is re-split
+    at every step for tens of steps)."""
+    sc = scenario_s2(150.0)
+    planner = make_planner("lsla", l=2, m=3)
+    p = GSUKFParams(grid=grid)
+    seen = {"all one": 0, "some one": 0, "one re-split": 0}
+    for seed, runs in ((3, [53, 54, 55, 56]), (9, [93, 94]), (0, list(range(8)))):
+        fast = GaussianSumUKF(p)
+        bank = fast._step_bank
+
+        def watched(state, *a, _bank=bank):
+            new, out = _bank(state, *a)
+            seen["one re-split"] += state["means"].shape[1] == 1 < new["means"].shape[1]
+            return new, out
+        fast._step_bank = watched
+        step = fast.step
+
+        def counted(state, *a, _step=step):
+            one = np.isfinite(state["log_weights"]).sum(axis=-1) == 1
+            seen["all one"] += one.all()
+            seen["some one"] += one.any() and not one.all()
+            return _step(state, *a)
+        fast.step = counted
+        a = simulate(sc, planner, fast, seed, runs)
+        b = simulate(sc, planner, GaussianSumUKF(p, narrow=False), seed, runs)
+        for f in ("estimate", "covariance", "omega", "objective", "nis", "nis_dof", "failed_step"):
+            assert np.array_equal(getattr(a, f), getattr(b, f), equal_nan=True), (seed, f)
+    assert min(seen.values()) > 0, seen
+
+
 def test_gsukf_converges_where_the_ukf_diverges():
     from analysis.metrics import errors, nees
     sc = scenario_s2(150.0)

@@ -34,11 +34,19 @@ contradicted bank.
 heading mean relative to the heaviest component's; with one component left, that component
 itself (so with ``grid = 1`` this filter is the UKF bit for bit).
 
+**Cost**: a bank keeps ``grid^2`` slots, pruned and merged ones carrying weight 0, whose
+values nothing reads. A run whose bank is one Gaussian (most runs after the start-up) is
+stepped as a bank of width 1, the other runs as whole banks: the same operations on the
+live component, so the same bits (sums over the slots add exact zeros; the arrays are kept
+C-contiguous, since numpy sums over an axis in another order in another memory layout).
+``GaussianSumUKF(narrow=False)`` steps every slot of every bank, the oracle of the tests.
+
 **NIS**: of the mixture's predictive innovation: ``nu = sum_c w_c nu_c``, ``S = sum_c w_c
 (S_c + (nu_c - nu)(nu_c - nu)^T)`` with the predicted weights.
 """
 from __future__ import annotations
 
+import dataclasses
 import functools
 from dataclasses import dataclass
 from math import comb
@@ -146,8 +154,12 @@ class GaussianSumUKF(Estimator):
 
     name = "gsukf"
 
-    def __init__(self, params: GSUKFParams = GSUKFParams(), compiled: bool | None = None):
+    def __init__(self, params: GSUKFParams = GSUKFParams(), compiled: bool | None = None,
+                 narrow: bool = True):
         super().__init__(params, compiled)
+        #: runs whose bank is one Gaussian step it alone, as a bank of width 1 (the same
+        #: bits: module docstring, "Cost"); False steps every slot of every bank, the oracle
+        self.narrow = narrow
 
     @property
     def lookahead_ukf(self) -> UKFParams:
@@ -248,14 +260,49 @@ class GaussianSumUKF(Estimator):
             ref = m_p[np.arange(m_p.shape[0]), best]
             mean, cov = moment_match(m_p, P_p, np.where(np.isfinite(log_w), np.exp(log_w), 0.0),
                                      model, ref)
-        means, covs = np.empty_like(m_p), np.empty_like(P_p)
-        new_w = np.empty_like(log_w)
-        for j in range(m_p.shape[0]):
+        n, C = m_p.shape[0], p.grid**2
+        means, covs, new_w = np.empty((n, C, 3)), np.empty((n, C, 3, 3)), np.empty((n, C))
+        for j in range(n):
             mj, cj, wj = split_prior(mean[j:j + 1], p.inflation * cov[j], p.grid, p.spread, model)
             means[j], covs[j], new_w[j] = mj[0], cj, np.log(wj)
         return new_w, means, covs
 
     def step(self, state, omega, z, heard, beacons, model):
+        log_w = state["log_weights"]
+        N, C = log_w.shape
+        single = np.isfinite(log_w).sum(axis=-1) == 1
+        if not self.narrow or C == 1 or not single.any():
+            return self._step_bank(state, omega, z, heard, beacons, model)
+        omega, z = np.asarray(omega, dtype=float), np.asarray(z, dtype=float)
+        heard, beacons = np.asarray(heard, dtype=bool), np.asarray(beacons, dtype=float)
+        rows = np.flatnonzero(single)
+        slot = np.argmax(log_w[rows], axis=-1)
+        one = {k: state[k][rows, slot][:, None] for k in ("means", "covs", "log_weights")}
+        parts = [(rows, *self._step_bank(one, omega[rows], z[rows], heard[rows], beacons[rows],
+                                         model))]
+        if rows.size < N:
+            rest = np.flatnonzero(~single)
+            sub = {k: state[k][rest] for k in ("means", "covs", "log_weights")}
+            parts.append((rest, *self._step_bank(sub, omega[rest], z[rest], heard[rest],
+                                                 beacons[rest], model)))
+        # the slots a part leaves out (a width-1 bank not re-split) copy its first, weight 0
+        new = {"means": np.empty((N, C, 3)), "covs": np.empty((N, C, 3, 3)),
+               "log_weights": np.full((N, C), -np.inf)}
+        out = {f: np.empty((N,) + getattr(parts[0][2], f).shape[1:],
+                           dtype=getattr(parts[0][2], f).dtype) for f in _OUTPUT_FIELDS}
+        for r, bank, o in parts:
+            w = bank["log_weights"].shape[1]
+            new["log_weights"][r, :w] = bank["log_weights"]
+            for k in ("means", "covs"):
+                new[k][r] = bank[k][:, :1] if w < C else bank[k]
+                new[k][r, :w] = bank[k]
+            for f in _OUTPUT_FIELDS:
+                out[f][r] = getattr(o, f)
+        return new, StepOutput(**out)
+
+    def _step_bank(self, state, omega, z, heard, beacons, model):
+        """The step of every slot of every bank of ``state`` (any width: a bank narrower
+        than ``grid^2`` is widened where it is re-split)."""
         p, ukf = self.params, self.params.ukf
         heard = np.asarray(heard, dtype=bool)
         log_w = state["log_weights"]
@@ -275,7 +322,8 @@ class GaussianSumUKF(Estimator):
                         lw_r, m_r, P_r, z[idx], heard[idx], np.asarray(beacons)[idx], model)
                     better = ok2.any(axis=-1)
                     idx, m2, P2, w2, ok2 = idx[better], m2[better], P2[better], w2[better], ok2[better]
-                    means, covs, new_w, comp_ok = means.copy(), covs.copy(), new_w.copy(), comp_ok.copy()
+                    means, covs, new_w, comp_ok, log_w = _widen(
+                        m2.shape[1], means, covs, new_w, comp_ok, log_w)
                     means[idx], covs[idx], new_w[idx], comp_ok[idx] = m2, P2, w2, ok2
         any_ok = comp_ok.any(axis=-1)
         # runs without any good component keep finite placeholders; simulate discards them
@@ -286,6 +334,26 @@ class GaussianSumUKF(Estimator):
         mean, cov = self._summary(new, model)
         ok = any_ok & summary_ok(mean, cov)
         return new, StepOutput(mean=mean, cov=cov, nis=nis, nis_dof=dof, ok=ok)
+
+
+_OUTPUT_FIELDS = tuple(f.name for f in dataclasses.fields(StepOutput))
+
+
+def _widen(C, means, covs, new_w, comp_ok, log_w):
+    """C-contiguous copies of a bank's arrays with ``C`` slots: the slots added copy the
+    first one, with weight 0 (log ``-inf``) and not ok. (The layout matters: numpy's sums
+    over the slots of the summary and the merge take another order in another layout.)"""
+    w = means.shape[1]
+    if w == C:
+        return means.copy(), covs.copy(), new_w.copy(), comp_ok.copy(), log_w
+
+    def grow(a, fill):
+        out = np.empty(a.shape[:1] + (C,) + a.shape[2:], dtype=a.dtype)
+        out[:, :w], out[:, w:] = a, fill
+        return out
+
+    return (grow(means, means[:, :1]), grow(covs, covs[:, :1]), grow(new_w, -np.inf),
+            grow(comp_ok, False), grow(log_w, -np.inf))
 
 
 def _chi2_isf(p: float, dof):
