@@ -365,8 +365,10 @@ def test_gsukf_with_one_component_is_the_ukf_bit_for_bit():
 
 @pytest.mark.parametrize("grid", [3, 5])
 def test_gsukf_steps_a_one_gaussian_bank_alone_with_the_same_bits(grid):
-    """The narrow path (a run whose bank is one Gaussian steps it as a bank of width 1)
-    against the whole bank, its oracle: the same bits in every logged array, through steps
+    """The live components stepped alone (a run whose bank is one Gaussian as a bank of
+    width 1, the others' live slots only, the compiled merge pre-filter and ok tests)
+    against every slot of every bank on the numpy path, the oracle: the same bits in every
+    logged array, through steps
     where every run is one Gaussian, where some are, and re-splits of a one-Gaussian bank
     (seed 3 run 54 of scenario 2 collapses onto one component at k = 1 and is re-split
     at every step for tens of steps)."""
@@ -392,10 +394,49 @@ def test_gsukf_steps_a_one_gaussian_bank_alone_with_the_same_bits(grid):
             return _step(state, *a)
         fast.step = counted
         a = simulate(sc, planner, fast, seed, runs)
-        b = simulate(sc, planner, GaussianSumUKF(p, narrow=False), seed, runs)
+        b = simulate(sc, planner, GaussianSumUKF(p, live_only=False, compiled=False), seed, runs)
         for f in ("estimate", "covariance", "omega", "objective", "nis", "nis_dof", "failed_step"):
             assert np.array_equal(getattr(a, f), getattr(b, f), equal_nan=True), (seed, f)
     assert min(seen.values()) > 0, seen
+
+
+def test_merge_prefilter_keeps_every_run_the_merge_loop_would_merge():
+    """gsukf_kernel.merge_candidates against the loop's own rule (np.linalg.solve under the
+    heavier component's covariance, heading residual wrapped): every run with a pair below
+    the threshold is kept, across the +-pi seam and near the threshold; runs whose closest
+    pair is clearly beyond it are not; a live covariance that does not factor keeps its run."""
+    from aoa_ipp.estimators import gsukf_kernel
+    if not gsukf_kernel.HAVE_NUMBA:
+        pytest.skip("numba is not installed")
+    rng = np.random.default_rng(5)
+    N, C, thr = 4000, 9, 1.0
+    A = rng.standard_normal((N, C, 3, 3)) * rng.uniform(0.01, 1.0, (N, C, 1, 3))
+    covs = A @ np.swapaxes(A, -1, -2) + 1e-6 * np.eye(3)
+    means = rng.standard_normal((N, C, 3)) * rng.uniform(0.05, 3.0, (N, 1, 1))
+    means[: N // 4, :, 2] = wrap(np.pi + 0.1 * rng.standard_normal((N // 4, C)))  # the seam
+    alive = rng.uniform(size=(N, C)) < 0.6
+    exact = np.zeros(N, dtype=bool)
+    closest = np.full(N, np.inf)
+    for n in range(N):
+        for a in np.flatnonzero(alive[n]):
+            d = wrap_residuals(means[n] - means[n, a])
+            d2 = (d * np.linalg.solve(covs[n, a], d.T).T).sum(axis=-1)
+            d2 = np.where(alive[n] & (np.arange(C) != a), d2, np.inf)
+            closest[n] = min(closest[n], d2.min())
+        exact[n] = closest[n] < thr
+    got = gsukf_kernel.merge_candidates(means, covs, alive, thr, True)
+    assert exact.sum() > 500 and (~exact & (closest > 1.01 * thr)).sum() > 500
+    assert np.all(got[exact])
+    assert not np.any(got[closest > thr * (1 + 1e-3)])
+    bad = covs.copy()
+    bad[0, np.flatnonzero(alive[0])[0]] = -np.eye(3)
+    assert gsukf_kernel.merge_candidates(means[:1], bad[:1], alive[:1], thr, True)[0]
+
+
+def wrap_residuals(d):
+    d = d.copy()
+    d[..., 2] = wrap(d[..., 2])
+    return d
 
 
 def test_gsukf_converges_where_the_ukf_diverges():

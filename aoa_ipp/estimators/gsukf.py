@@ -35,11 +35,15 @@ heading mean relative to the heaviest component's; with one component left, that
 itself (so with ``grid = 1`` this filter is the UKF bit for bit).
 
 **Cost**: a bank keeps ``grid^2`` slots, pruned and merged ones carrying weight 0, whose
-values nothing reads. A run whose bank is one Gaussian (most runs after the start-up) is
-stepped as a bank of width 1, the other runs as whole banks: the same operations on the
-live component, so the same bits (sums over the slots add exact zeros; the arrays are kept
-C-contiguous, since numpy sums over an axis in another order in another memory layout).
-``GaussianSumUKF(narrow=False)`` steps every slot of every bank, the oracle of the tests.
+values nothing reads. So only the live components are stepped: a run whose bank is one
+Gaussian (most runs after the start-up) as a bank of width 1, the other runs' live slots
+alone through the compiled UKF step (which computes each component on its own); the
+positive-definiteness tests are compiled and the merge's pre-filter too
+(:mod:`aoa_ipp.estimators.gsukf_kernel`; the greedy loop still decides every merge). The
+same operations reach every live component, so the same bits: the sums over the slots add
+exact zeros, and the arrays are kept C-contiguous, since numpy sums over an axis in another
+order in another memory layout. ``GaussianSumUKF(live_only=False, compiled=False)`` steps
+every slot of every bank on the numpy path, the oracle of the tests.
 
 **NIS**: of the mixture's predictive innovation: ``nu = sum_c w_c nu_c``, ``S = sum_c w_c
 (S_c + (nu_c - nu)(nu_c - nu)^T)`` with the predicted weights.
@@ -56,7 +60,9 @@ import numpy as np
 from ..angles import circular_mean, wrap
 from ..registry import EstimatorSpec, register_estimator
 from ..schema import ParamError, param, rules
-from ..ukf import UKFParams, cholesky3, innovation_statistics, predict, update_statistics
+from .. import ukf_kernel
+from ..ukf import UKFParams, innovation_statistics, predict, update_statistics
+from . import gsukf_kernel
 from .base import Estimator, StepOutput, normalize_log_weights, summary_ok
 
 
@@ -155,11 +161,12 @@ class GaussianSumUKF(Estimator):
     name = "gsukf"
 
     def __init__(self, params: GSUKFParams = GSUKFParams(), compiled: bool | None = None,
-                 narrow: bool = True):
+                 live_only: bool = True):
         super().__init__(params, compiled)
-        #: runs whose bank is one Gaussian step it alone, as a bank of width 1 (the same
-        #: bits: module docstring, "Cost"); False steps every slot of every bank, the oracle
-        self.narrow = narrow
+        #: step the live components alone: a run whose bank is one Gaussian as a bank of
+        #: width 1, the others' live slots only (the same bits: module docstring, "Cost");
+        #: False steps every slot of every bank, the oracle
+        self.live_only = live_only
 
     @property
     def lookahead_ukf(self) -> UKFParams:
@@ -196,14 +203,20 @@ class GaussianSumUKF(Estimator):
         if several.size == 0:
             return state
         # only runs with a pair of live components within the threshold (with a margin for
-        # the rounding of inv against solve) enter the loop, which decides exactly
+        # the rounding of inv, or of the compiled pre-filter, against solve) enter the loop,
+        # which decides exactly
         alive = np.isfinite(log_w[several])
-        d = _residuals(means[several, None, :, :], means[several, :, None, :], model)
-        with np.errstate(invalid="ignore"):
-            P_inv = np.linalg.inv(np.where(alive[..., None, None], covs[several], np.eye(3)))
-            d2 = (d * (P_inv[:, :, None] * d[..., None, :]).sum(axis=-1)).sum(axis=-1)
-        pair = alive[:, :, None] & alive[:, None, :] & ~np.eye(alive.shape[1], dtype=bool)
-        for n in several[np.any(pair & (d2 < thr * (1 + 1e-9)), axis=(1, 2))]:
+        if self.compiled is not False and gsukf_kernel.HAVE_NUMBA:
+            near = gsukf_kernel.merge_candidates(means[several], covs[several], alive, thr,
+                                                 bool(model.heading_is_angle))
+        else:
+            d = _residuals(means[several, None, :, :], means[several, :, None, :], model)
+            with np.errstate(invalid="ignore"):
+                P_inv = np.linalg.inv(np.where(alive[..., None, None], covs[several], np.eye(3)))
+                d2 = (d * (P_inv[:, :, None] * d[..., None, :]).sum(axis=-1)).sum(axis=-1)
+            pair = alive[:, :, None] & alive[:, None, :] & ~np.eye(alive.shape[1], dtype=bool)
+            near = np.any(pair & (d2 < thr * (1 + 1e-9)), axis=(1, 2))
+        for n in several[near]:
             alive = np.isfinite(log_w[n])
             for i in np.argsort(-log_w[n], kind="stable"):
                 if not alive[i]:
@@ -232,9 +245,23 @@ class GaussianSumUKF(Estimator):
         the predicted sigma points of the components, if at hand."""
         p, ukf = self.params, self.params.ukf
         active = np.isfinite(log_w)
-        means, covs, nu, S, nis_c, logdet_c, _ = update_statistics(
-            m_p, P_p, z[:, None, :], heard[:, None, :], np.asarray(beacons)[:, None], model,
-            ukf, points=points, check=False, compiled=self.compiled)
+        beacons = np.asarray(beacons)
+        B = heard.shape[-1]
+        rows, cols = self._live_slots(active)
+        if rows is None:
+            means, covs, nu, S, nis_c, logdet_c, _ = update_statistics(
+                m_p, P_p, z[:, None, :], heard[:, None, :], beacons[:, None], model, ukf,
+                points=points, check=False, compiled=self.compiled)
+        else:  # the live slots alone; the others keep the prediction (nothing reads them)
+            live = update_statistics(
+                m_p[rows, cols], P_p[rows, cols], z[rows], heard[rows], beacons[rows], model,
+                ukf, points=None if points is None else points[rows, cols], check=False,
+                compiled=self.compiled)
+            means, covs = m_p.copy(), P_p.copy()
+            nu, S = np.zeros(active.shape + (B,)), np.broadcast_to(np.eye(B), active.shape + (B, B)).copy()
+            nis_c, logdet_c = np.full(active.shape, np.nan), np.zeros(active.shape)
+            for full, part in zip((means, covs, nu, S, nis_c, logdet_c), live):
+                full[rows, cols] = part
 
         w_pred = np.where(active, np.exp(log_w), 0.0)
         nu_m = np.where(active[..., None], w_pred[..., None] * nu, 0.0).sum(axis=1)
@@ -244,8 +271,7 @@ class GaussianSumUKF(Estimator):
         nis, _, dof = innovation_statistics(nu_m, S_m, heard)
 
         log_lik = -0.5 * (np.where(dof[:, None] > 0, nis_c, 0.0) + logdet_c)
-        comp_ok = (active & cholesky3(covs)[1] & np.all(np.isfinite(means), axis=-1)
-                   & np.isfinite(log_lik))
+        comp_ok = active & self._ok(means, covs, model, B) & np.isfinite(log_lik)
         new_w = normalize_log_weights(np.where(comp_ok, log_w + log_lik, -np.inf))[0]
         if p.prune > 0:
             new_w = normalize_log_weights(np.where(new_w >= np.log(p.prune), new_w, -np.inf))[0]
@@ -271,7 +297,7 @@ class GaussianSumUKF(Estimator):
         log_w = state["log_weights"]
         N, C = log_w.shape
         single = np.isfinite(log_w).sum(axis=-1) == 1
-        if not self.narrow or C == 1 or not single.any():
+        if not self.live_only or C == 1 or not single.any():
             return self._step_bank(state, omega, z, heard, beacons, model)
         omega, z = np.asarray(omega, dtype=float), np.asarray(z, dtype=float)
         heard, beacons = np.asarray(heard, dtype=bool), np.asarray(beacons, dtype=float)
@@ -300,6 +326,24 @@ class GaussianSumUKF(Estimator):
                 out[f][r] = getattr(o, f)
         return new, StepOutput(**out)
 
+    def _ok(self, mean, cov, model, B):
+        """:func:`~aoa_ipp.estimators.base.summary_ok` of (..., 3), (..., 3, 3), compiled where
+        the UKF step is (the same test, :func:`aoa_ipp.ukf_kernel.summary_ok`)."""
+        lead = mean.shape[:-1]
+        if self.compiled is not False and ukf_kernel.available(model, B):
+            ok = ukf_kernel.summary_ok(mean.reshape(-1, 3), cov.reshape(-1, 3, 3))
+        else:
+            ok = summary_ok(mean.reshape(-1, 3), cov.reshape(-1, 3, 3))
+        return ok.reshape(lead)
+
+    def _live_slots(self, active):
+        """(rows, slots) of the live components of banks ``active`` (N, C), or (None, None)
+        to step every slot (all live, or not ``live_only``). The compiled UKF step computes
+        each component on its own, so the live ones stepped alone keep their bits."""
+        if not self.live_only or active.all():
+            return None, None
+        return np.nonzero(active)
+
     def _step_bank(self, state, omega, z, heard, beacons, model):
         """The step of every slot of every bank of ``state`` (any width: a bank narrower
         than ``grid^2`` is widened where it is re-split)."""
@@ -307,8 +351,19 @@ class GaussianSumUKF(Estimator):
         heard = np.asarray(heard, dtype=bool)
         log_w = state["log_weights"]
         with np.errstate(invalid="ignore", over="ignore", divide="ignore"):
-            m_p, P_p, pts = predict(state["means"], state["covs"], np.asarray(omega)[:, None],
-                                    model, ukf, check=False, compiled=self.compiled)
+            rows, cols = self._live_slots(np.isfinite(log_w))
+            if rows is None:
+                m_p, P_p, pts = predict(state["means"], state["covs"],
+                                        np.asarray(omega)[:, None], model, ukf, check=False,
+                                        compiled=self.compiled)
+            else:  # the live slots alone; the others keep their values (nothing reads them)
+                live = predict(state["means"][rows, cols], state["covs"][rows, cols],
+                               np.asarray(omega)[rows], model, ukf, check=False,
+                               compiled=self.compiled)
+                m_p, P_p = state["means"].copy(), state["covs"].copy()
+                pts = np.zeros(log_w.shape + (7, 3))
+                for full, part in zip((m_p, P_p, pts), live):
+                    full[rows, cols] = part
             means, covs, new_w, comp_ok, nis, dof = self._update_bank(
                 log_w, m_p, P_p, z, heard, beacons, model, points=pts)
             if p.resplit > 0 and p.grid > 1:
@@ -332,7 +387,7 @@ class GaussianSumUKF(Estimator):
         if p.merge > 0 and p.grid > 1:
             new = self._merge(new, model)
         mean, cov = self._summary(new, model)
-        ok = any_ok & summary_ok(mean, cov)
+        ok = any_ok & self._ok(mean, cov, model, np.shape(beacons)[-2])
         return new, StepOutput(mean=mean, cov=cov, nis=nis, nis_dof=dof, ok=ok)
 
 
