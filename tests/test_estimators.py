@@ -459,12 +459,28 @@ def test_gsukf_resplit_removes_the_start_up_overconfidence_of_scenario_2_seed_9_
     planner = make_planner("lsla", l=3, m=3)
     runs = []
     for resplit in (0.0, GSUKFParams().resplit):
-        tr = simulate(sc, planner, GaussianSumUKF(GSUKFParams(resplit=resplit)), 9, [94])
+        tr = simulate(sc, planner, GaussianSumUKF(GSUKFParams(grid=3, resplit=resplit)), 9, [94])
         runs.append(nees(errors(tr.truth, tr.estimate), tr.covariance)[0])
         assert tr.nis[0, 1] > 600  # the same contradicted bank at k = 1 either way
     old, new = runs
     assert old[1:101].mean() > 1000 and old[10] > 7000
     assert new[1:101].mean() < 20 and new[50:].mean() < 6
+
+
+def test_gsukf_default_5x5_split_recovers_the_run_the_3x3_split_loses():
+    """Seed 3 run 54 of scenario 2 starts 1.95, 1.40 and 1.34 prior standard deviations off;
+    the 3x3 split's first update collapses the bank onto one component 18 of its standard
+    deviations off, and no re-split brings it back (docs/RESULTS.md). The 5x5 split, the
+    default, has a component whose first update lands near the truth."""
+    from analysis.metrics import errors, nees
+    assert GSUKFParams().grid == 5
+    sc = scenario_s2(150.0)
+    planner = make_planner("lsla", l=2, m=3)
+    last = {}
+    for grid in (3, 5):
+        tr = simulate(sc, planner, GaussianSumUKF(GSUKFParams(grid=grid)), 3, [54])
+        last[grid] = nees(errors(tr.truth, tr.estimate), tr.covariance)[0, -50:].mean()
+    assert last[3] > 1000 and last[5] < 6, last
 
 
 def test_moment_match_across_the_heading_seam():

@@ -71,7 +71,7 @@ class GSUKFParams(UKFParams):
     """Gaussian-sum UKF parameters: those of the component UKF (also the planners'
     look-ahead) and the split, pruning and merging of the bank (module docstring)."""
 
-    grid: int = param(3, rules.at_least(1), unit="components per axis",
+    grid: int = param(5, rules.at_least(1), unit="components per axis",
                       doc="the prior's position is split on a grid x grid lattice")
     spread: float = param(0.5, rules.greater_than(0.0), rules.at_most(1.0),
                           doc="component position std as a fraction of the prior's")
