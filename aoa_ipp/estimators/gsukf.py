@@ -264,13 +264,16 @@ class GaussianSumUKF(Estimator):
                 full[rows, cols] = part
 
         w_pred = np.where(active, np.exp(log_w), 0.0)
-        nu_m = np.where(active[..., None], w_pred[..., None] * nu, 0.0).sum(axis=1)
-        dnu = nu - nu_m[:, None, :]
-        S_c = S + dnu[..., :, None] * dnu[..., None, :]
-        S_m = np.where(active[..., None, None], w_pred[..., None, None] * S_c, 0.0).sum(axis=1)
-        nis, _, dof = innovation_statistics(nu_m, S_m, heard)
-
-        log_lik = -0.5 * (np.where(dof[:, None] > 0, nis_c, 0.0) + logdet_c)
+        if self.compiled is not False and gsukf_kernel.HAVE_NUMBA:
+            nis, dof, log_lik = gsukf_kernel.mixture_innovation(
+                w_pred, active, nu, S, nis_c, logdet_c, heard)
+        else:
+            nu_m = np.where(active[..., None], w_pred[..., None] * nu, 0.0).sum(axis=1)
+            dnu = nu - nu_m[:, None, :]
+            S_c = S + dnu[..., :, None] * dnu[..., None, :]
+            S_m = np.where(active[..., None, None], w_pred[..., None, None] * S_c, 0.0).sum(axis=1)
+            nis, _, dof = innovation_statistics(nu_m, S_m, heard)
+            log_lik = -0.5 * (np.where(dof[:, None] > 0, nis_c, 0.0) + logdet_c)
         comp_ok = active & self._ok(means, covs, model, B) & np.isfinite(log_lik)
         new_w = normalize_log_weights(np.where(comp_ok, log_w + log_lik, -np.inf))[0]
         if p.prune > 0:
