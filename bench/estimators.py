@@ -15,9 +15,10 @@ LSLA(l=3, m=3), seed 0:
 - the average actual objective A over the final window with its 95 % bootstrap
   percentile interval (and the log-basic one aoa-analyze reports), with every run and without the divergent ones;
 - wall time and process CPU time per run (the whole simulate call divided by the runs),
-  and their ratios to the UKF's (the machine is shared: CPU time is the steadier measure).
+  and their ratios to the UKF's (the machine is shared: CPU time is the steadier measure):
+  the least of ``--repeats`` timed batches, the estimators of a scenario taking turns.
 
-Usage: python bench/estimators.py [--runs 100] [--scenarios s1 s2 s3a s3b s5 s4] [--particles 500 1000]
+Usage: python bench/estimators.py [--runs 100] [--repeats 5] [--scenarios s1 s2 s3a s3b s5 s4] [--particles 500 1000]
        [--estimators ukf gsukf pf] [--pf-set estimator.bandwidth=0.5 ...] [--out bench/results/estimators.json]
 (the UKF is always run first: the time ratios are against it, measured in the same process)
 
@@ -184,6 +185,52 @@ def table_markdown(rows) -> str:
     return "\n".join(out) + "\n"
 
 
+def summary_markdown(rows) -> str:
+    """The README's summary of :func:`replicated_table`'s rows: per estimator, the
+    (scenario, seed) pairs in band, the transiently overconfident and divergent runs, and
+    the range of CPU time against the UKF's over the scenarios."""
+    out = ["| estimator | NEES in band, (scenario, seed) pairs | overconfident / divergent runs "
+           "| CPU vs UKF |", "|---|---|---|---|"]
+    for est in dict.fromkeys(r["estimator"] for r in rows):
+        rs = [r for r in rows if r["estimator"] == est]
+        cpu = [r["cpu_time_vs_ukf"] for r in rs if r["cpu_time_vs_ukf"] is not None]
+        span = ("n/a" if not cpu else "1" if est == "ukf" else
+                f"{min(cpu):.1f}-{max(cpu):.1f}" if f"{min(cpu):.1f}" != f"{max(cpu):.1f}"
+                else f"{min(cpu):.1f}")
+        out.append(f"| `{est}` | {sum(r['seeds_in_band'] for r in rs)}/"
+                   f"{sum(r['seeds_with_nees'] for r in rs)} | "
+                   f"{sum(r['overconfident_runs'] for r in rs)} / "
+                   f"{sum(r['divergent_runs'] for r in rs)} of {sum(r['runs'] for r in rs)} | {span} |")
+    return "\n".join(out) + "\n"
+
+
+#: where --update writes the table (docs/RESULTS.md) and its summary (README.md)
+DOCS = {"table": (ROOT / "docs" / "RESULTS.md", "<!-- estimators-table:begin -->",
+                  "<!-- estimators-table:end -->"),
+        "summary": (ROOT / "README.md", "<!-- estimators-summary:begin -->",
+                    "<!-- estimators-summary:end -->")}
+
+
+def update_docs(rows, docs=None) -> list[Path]:
+    """Splice :func:`table_markdown` and :func:`summary_markdown` of ``rows`` into their
+    documents (``docs``: :data:`DOCS`'s shape); the paths rewritten."""
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("bench_report", ROOT / "bench" / "report.py")
+    report = importlib.util.module_from_spec(spec)
+    sys.modules.setdefault(spec.name, report)
+    spec.loader.exec_module(report)
+    changed = []
+    for key, (path, begin, end) in (docs or DOCS).items():
+        body = (table_markdown if key == "table" else summary_markdown)(rows).rstrip("\n")
+        old = path.read_text()
+        new = report.splice(old, body, str(path), begin, end)
+        if new != old:
+            path.write_text(new)
+            changed.append(path)
+    return changed
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--runs", type=int, default=100)
@@ -194,6 +241,8 @@ def main(argv=None) -> int:
                     choices=["ukf", "gsukf", "pf"])
     ap.add_argument("--pf-set", nargs="*", default=[], metavar="KEY=VALUE",
                     help="config overrides of the particle filter's cells (estimator.bandwidth=0.5)")
+    ap.add_argument("--repeats", type=int, default=5, help="timed batches of each estimator, "
+                    "taking turns; the least time is reported")
     ap.add_argument("--out", default=str(ROOT / "bench" / "results" / "estimators.json"))
     ap.add_argument("--table", metavar="DIR", help="the table over replications of the analysed "
                     "cells of experiment=estimators under DIR (module docstring); runs nothing")
@@ -203,6 +252,8 @@ def main(argv=None) -> int:
                          "with a scenario and estimator wins")
     ap.add_argument("--table-out", default=str(ROOT / "bench" / "results" / "estimators_table"),
                     help="--table writes this .json and .md")
+    ap.add_argument("--update", action="store_true", help="with --table: rewrite the table "
+                    "in docs/RESULTS.md and its summary in README.md")
     args = ap.parse_args(argv)
     if args.table:
         timing = [json.loads(Path(f).read_text()) for f in args.timing if Path(f).is_file()]
@@ -219,6 +270,9 @@ def main(argv=None) -> int:
         out.with_suffix(".md").write_text(md)
         print(md, end="")
         print(f"wrote {out.with_suffix('.json')} and {out.with_suffix('.md')}")
+        if args.update:
+            for path in update_docs(rows):
+                print(f"rewrote {path}")
         return 0
 
     result = {"machine": {"platform": platform.platform(), "python": platform.python_version(),
@@ -231,21 +285,30 @@ def main(argv=None) -> int:
         if "pf" in args.estimators:
             choices += [["estimator=pf", f"estimator.particles={m}", *args.pf_set]
                         for m in args.particles]
-        ukf_time = None
+        built = []
         for choice in choices:
             (cfg,) = precheck(base + choice)
             scenario, planner, est = build_scenario(cfg), build_planner(cfg), build_estimator(cfg)
+            simulate(scenario, planner, est, args.seed, [0])  # compile and warm up
+            built.append({"cfg": cfg, "sim": (scenario, planner, est), "wall": [], "cpu": []})
+        # the estimators of a scenario take turns, and each keeps its least time: the
+        # machine is shared, and what it adds is never less than nothing
+        for _ in range(args.repeats):
+            for b in built:
+                t0, c0 = time.perf_counter(), time.process_time()
+                b["trace"] = simulate(*b["sim"], args.seed, range(args.runs))
+                b["wall"].append((time.perf_counter() - t0) / args.runs)
+                b["cpu"].append((time.process_time() - c0) / args.runs)
+        ukf_time = (min(built[0]["wall"]), min(built[0]["cpu"]))
+        for b in built:
+            cfg, tr, cpus = b["cfg"], b["trace"], b["cpu"]
             window_s = float(cfg["scenario"]["window_s"])
             est_name, params = cfg["estimator"]["name"], dict(cfg["estimator"])
-            simulate(scenario, planner, est, args.seed, [0])  # compile and warm up
-            t0, c0 = time.perf_counter(), time.process_time()
-            tr = simulate(scenario, planner, est, args.seed, range(args.runs))
-            wall = (time.perf_counter() - t0) / args.runs
-            cpu = (time.process_time() - c0) / args.runs
-            ukf_time = (wall, cpu) if est_name == "ukf" else ukf_time
+            wall, cpu = min(b["wall"]), min(cpus)
             cell = {"scenario": name, "estimator": est_name, "params": params,
                     "wall_time_per_run_s": wall, "wall_time_vs_ukf": wall / ukf_time[0],
-                    "cpu_time_per_run_s": cpu, "cpu_time_vs_ukf": cpu / ukf_time[1]}
+                    "cpu_time_per_run_s": cpu, "cpu_time_vs_ukf": cpu / ukf_time[1],
+                    "repeats": args.repeats, "cpu_time_per_run_s_all": cpus}
             cell.update(cell_metrics(tr, window_s))
             result["cells"].append(cell)
             print(json.dumps({k: cell[k] for k in ("scenario", "estimator", "wall_time_per_run_s",

@@ -255,13 +255,14 @@ def markdown(result: dict) -> str:
     return full_table(result)
 
 
-def splice(text: str, table: str, name: str = "document") -> str:
-    """``text`` with the part between the markers replaced by ``table``."""
-    if text.count(BEGIN) != 1 or text.count(END) != 1 or text.index(BEGIN) > text.index(END):
-        raise ValueError(f"{name}: needs one {BEGIN} ... {END} pair")
-    head, rest = text.split(BEGIN)
-    _, tail = rest.split(END)
-    return f"{head}{BEGIN}\n{table}\n{END}{tail}"
+def splice(text: str, table: str, name: str = "document", begin: str = BEGIN,
+           end: str = END) -> str:
+    """``text`` with the part between the markers ``begin`` and ``end`` replaced by ``table``."""
+    if text.count(begin) != 1 or text.count(end) != 1 or text.index(begin) > text.index(end):
+        raise ValueError(f"{name}: needs one {begin} ... {end} pair")
+    head, rest = text.split(begin)
+    _, tail = rest.split(end)
+    return f"{head}{begin}\n{table}\n{end}{tail}"
 
 
 def targets(result: dict) -> dict[Path, str]:

@@ -113,8 +113,8 @@ def test_summarize_lists_the_flagged_runs():
 
 # ------------------------------------------------------------------------------------------
 # a real logged cell: scenario 2, seed 476, runs 0-3 through aoa-run and aoa-analyze. Run 2's
-# initial error is 4.4 prior standard deviations in position, beyond the 3x3 split of the
-# prior; without the re-split (estimator.resplit=0) the Gaussian-sum UKF is transiently
+# initial error is 4.4 prior standard deviations in position, beyond any component of the
+# 5x5 split of the prior (the outermost lie 1.73 out); without the re-split (estimator.resplit=0) the Gaussian-sum UKF is transiently
 # overconfident there, with its default it is not.
 
 @pytest.fixture(scope="module")
