@@ -433,6 +433,38 @@ def test_merge_prefilter_keeps_every_run_the_merge_loop_would_merge():
     assert gsukf_kernel.merge_candidates(means[:1], bad[:1], alive[:1], thr, True)[0]
 
 
+@pytest.mark.parametrize("B", range(2, 8))
+def test_compiled_mixture_innovation_is_the_numpy_arithmetic_bit_for_bit(B):
+    """gsukf_kernel.mixture_innovation against the numpy path of GaussianSumUKF._update_bank
+    (mixture innovation, its S, innovation_statistics, the components' log-likelihoods) on
+    random banks with dead slots, beacons not heard and runs hearing none."""
+    from aoa_ipp.estimators import gsukf_kernel
+    if not gsukf_kernel.HAVE_NUMBA:
+        pytest.skip("numba is not installed")
+    rng = np.random.default_rng(B)
+    for C in (1, 2, 9, 25):
+        for N in (1, 2, 200):
+            active = rng.uniform(size=(N, C)) < 0.5
+            active[:, 0] |= ~active.any(axis=1)
+            w_pred = np.where(active, np.exp(rng.normal(size=(N, C))), 0.0)
+            nu = rng.normal(size=(N, C, B)) * 0.01
+            A = rng.normal(size=(N, C, B, B)) * 0.01
+            S = A @ np.swapaxes(A, -1, -2) + 1e-4 * np.eye(B)
+            heard = rng.uniform(size=(N, B)) < 0.8
+            heard[0] = False
+            nis_c, logdet_c = rng.chisquare(3, size=(N, C)), rng.normal(size=(N, C))
+            nu_m = np.where(active[..., None], w_pred[..., None] * nu, 0.0).sum(axis=1)
+            dnu = nu - nu_m[:, None, :]
+            S_c = S + dnu[..., :, None] * dnu[..., None, :]
+            S_m = np.where(active[..., None, None], w_pred[..., None, None] * S_c, 0.0).sum(axis=1)
+            nis, _, dof = innovation_statistics(nu_m, S_m, heard)
+            log_lik = -0.5 * (np.where(dof[:, None] > 0, nis_c, 0.0) + logdet_c)
+            got = gsukf_kernel.mixture_innovation(w_pred, active, nu, S, nis_c, logdet_c, heard)
+            for want, have in zip((nis, dof, log_lik), got):
+                assert np.array_equal(want, have, equal_nan=True), (C, N)
+            assert np.isnan(got[0][0])
+
+
 def wrap_residuals(d):
     d = d.copy()
     d[..., 2] = wrap(d[..., 2])

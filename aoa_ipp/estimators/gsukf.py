@@ -264,7 +264,8 @@ class GaussianSumUKF(Estimator):
                 full[rows, cols] = part
 
         w_pred = np.where(active, np.exp(log_w), 0.0)
-        if self.compiled is not False and gsukf_kernel.HAVE_NUMBA:
+        # numpy sums over the slots one after the other, except with one beacon (pairwise)
+        if self.compiled is not False and gsukf_kernel.HAVE_NUMBA and 2 <= B <= ukf_kernel.MAX_BEACONS:
             nis, dof, log_lik = gsukf_kernel.mixture_innovation(
                 w_pred, active, nu, S, nis_c, logdet_c, heard)
         else:

@@ -1,7 +1,8 @@
 """Compiled (numba) parts of the Gaussian-sum UKF (:mod:`aoa_ipp.estimators.gsukf`).
 
 :func:`mixture_innovation` is the mixture's predictive innovation, its NIS and the
-components' log-likelihoods, the numpy path's arithmetic in its order (the same bits).
+components' log-likelihoods, the numpy path's arithmetic in its order (the same bits for two
+to seven beacons; with one, numpy sums over the slots pairwise).
 
 :func:`merge_candidates` is the merge's pre-filter: which runs have a pair of live
 components close enough that the exact, greedy merge loop must look at them. It decides
