@@ -26,7 +26,8 @@ import pytest
 from aoa_ipp.angles import wrap
 from aoa_ipp.beacons import RandomWaypointBeacons
 from aoa_ipp.estimators import UKFEstimator, keep_where
-from aoa_ipp.estimators.gsukf import GaussianSumUKF, GSUKFParams, moment_match, split_prior
+from aoa_ipp.estimators.gsukf import (GaussianSumUKF, GSUKFParams, mixture_innovation,
+                                      moment_match, split_prior)
 from aoa_ipp.estimators.pf import ParticleFilter, PFParams, systematic_indices, weighted_summary
 from aoa_ipp.model import ModelParams, bearings
 from aoa_ipp.planners import make_planner
@@ -435,8 +436,8 @@ def test_merge_prefilter_keeps_every_run_the_merge_loop_would_merge():
 
 @pytest.mark.parametrize("B", range(2, 8))
 def test_compiled_mixture_innovation_is_the_numpy_arithmetic_bit_for_bit(B):
-    """gsukf_kernel.mixture_innovation against the numpy path of GaussianSumUKF._update_bank
-    (mixture innovation, its S, innovation_statistics, the components' log-likelihoods) on
+    """gsukf_kernel.mixture_innovation against the numpy path, gsukf.mixture_innovation
+    (mixture innovation, its S, innovation_statistics, the components' log-likelihoods), on
     random banks with dead slots, beacons not heard and runs hearing none."""
     from aoa_ipp.estimators import gsukf_kernel
     if not gsukf_kernel.HAVE_NUMBA:
@@ -453,14 +454,9 @@ def test_compiled_mixture_innovation_is_the_numpy_arithmetic_bit_for_bit(B):
             heard = rng.uniform(size=(N, B)) < 0.8
             heard[0] = False
             nis_c, logdet_c = rng.chisquare(3, size=(N, C)), rng.normal(size=(N, C))
-            nu_m = np.where(active[..., None], w_pred[..., None] * nu, 0.0).sum(axis=1)
-            dnu = nu - nu_m[:, None, :]
-            S_c = S + dnu[..., :, None] * dnu[..., None, :]
-            S_m = np.where(active[..., None, None], w_pred[..., None, None] * S_c, 0.0).sum(axis=1)
-            nis, _, dof = innovation_statistics(nu_m, S_m, heard)
-            log_lik = -0.5 * (np.where(dof[:, None] > 0, nis_c, 0.0) + logdet_c)
+            want = mixture_innovation(w_pred, active, nu, S, nis_c, logdet_c, heard)
             got = gsukf_kernel.mixture_innovation(w_pred, active, nu, S, nis_c, logdet_c, heard)
-            for want, have in zip((nis, dof, log_lik), got):
+            for want, have in zip(want, got):
                 assert np.array_equal(want, have, equal_nan=True), (C, N)
             assert np.isnan(got[0][0])
 

@@ -131,6 +131,22 @@ def _residuals(means, center, model):
     return d
 
 
+def mixture_innovation(w_pred, active, nu, S, nis_c, logdet_c, heard):
+    """The mixture's predictive innovation NIS (module docstring, "NIS"), its degrees of
+    freedom, and each component's innovation log-likelihood (up to a constant).
+
+    w_pred (N, C) the predicted weights (0 where not ``active``), nu (N, C, B) and S (N, C, B,
+    B) the components' innovations and their covariances, nis_c and logdet_c (N, C) their own
+    NIS and log det S, heard (N, B) -> (nis (N,), dof (N,), log_lik (N, C)).
+    :func:`aoa_ipp.estimators.gsukf_kernel.mixture_innovation` is the same arithmetic compiled."""
+    nu_m = np.where(active[..., None], w_pred[..., None] * nu, 0.0).sum(axis=1)
+    dnu = nu - nu_m[:, None, :]
+    S_c = S + dnu[..., :, None] * dnu[..., None, :]
+    S_m = np.where(active[..., None, None], w_pred[..., None, None] * S_c, 0.0).sum(axis=1)
+    nis, _, dof = innovation_statistics(nu_m, S_m, heard)
+    return nis, dof, -0.5 * (np.where(dof[:, None] > 0, nis_c, 0.0) + logdet_c)
+
+
 def moment_match(means, covs, weights, model, reference):
     """One Gaussian with the moments of a mixture: (..., C, 3), (..., C, 3, 3), (..., C) -> ((..., 3), (..., 3, 3)).
 
@@ -265,16 +281,10 @@ class GaussianSumUKF(Estimator):
 
         w_pred = np.where(active, np.exp(log_w), 0.0)
         # numpy sums over the slots one after the other, except with one beacon (pairwise)
-        if self.compiled is not False and gsukf_kernel.HAVE_NUMBA and 2 <= B <= ukf_kernel.MAX_BEACONS:
-            nis, dof, log_lik = gsukf_kernel.mixture_innovation(
-                w_pred, active, nu, S, nis_c, logdet_c, heard)
-        else:
-            nu_m = np.where(active[..., None], w_pred[..., None] * nu, 0.0).sum(axis=1)
-            dnu = nu - nu_m[:, None, :]
-            S_c = S + dnu[..., :, None] * dnu[..., None, :]
-            S_m = np.where(active[..., None, None], w_pred[..., None, None] * S_c, 0.0).sum(axis=1)
-            nis, _, dof = innovation_statistics(nu_m, S_m, heard)
-            log_lik = -0.5 * (np.where(dof[:, None] > 0, nis_c, 0.0) + logdet_c)
+        use_kernel = (self.compiled is not False and gsukf_kernel.HAVE_NUMBA
+                      and 2 <= B <= ukf_kernel.MAX_BEACONS)
+        nis, dof, log_lik = (gsukf_kernel.mixture_innovation if use_kernel else mixture_innovation)(
+            w_pred, active, nu, S, nis_c, logdet_c, heard)
         comp_ok = active & self._ok(means, covs, model, B) & np.isfinite(log_lik)
         new_w = normalize_log_weights(np.where(comp_ok, log_w + log_lik, -np.inf))[0]
         if p.prune > 0:
