@@ -69,14 +69,15 @@ OWN_FLAGS = (
 )
 #: ``aoa-run``'s exit status (``--help`` lists them).
 EXIT_STATUS = {
-    EXIT_OK: "all runs ok",
-    EXIT_ERROR: "anything else (Hydra's own errors, no Dask scheduler)",
+    EXIT_OK: "every run ok (or a dry run)",
+    EXIT_ERROR: "anything else (Hydra's own errors, no Dask scheduler at runner.address)",
     EXIT_USAGE: "invalid config or command line, or an output directory that holds another "
-                "config's runs; nothing written",
-    EXIT_FAILED_RUNS: "some runs failed (listed in each cell's cell.json)",
+                "config's runs or runs of other code; nothing written",
+    EXIT_FAILED_RUNS: "some runs failed (listed in each cell's cell.json); the same command "
+                      "recomputes only those",
     EXIT_INTERRUPTED: "interrupted (Ctrl-C); the same command resumes",
-    EXIT_TERMINATED: "terminated (SIGTERM: kill, a batch scheduler's cancel or time limit); the "
-                     "same command resumes",
+    EXIT_TERMINATED: "terminated (SIGTERM: kill, a batch scheduler's cancel or time limit); "
+                     "aoa-run stops its workers first, and the same command resumes",
 }
 
 #: The session of the current ``aoa-run`` process; None when the task runs elsewhere

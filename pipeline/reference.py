@@ -460,12 +460,34 @@ def help_text(argv: list[str]) -> str:
     return "\n".join(lines).rstrip("\n") + "\n"
 
 
+#: docs/RUNNING.md, whose exit-status table :func:`exit_status_markdown` writes
+RUNNING_DOC = CONFIG_DOC.with_name("RUNNING.md")
+EXIT_BEGIN, EXIT_END = "<!-- exit-status:begin -->", "<!-- exit-status:end -->"
+
+
+def exit_status_markdown() -> str:
+    """aoa-run's exit statuses (``pipeline.app.EXIT_STATUS``, which ``--help`` prints too) as
+    the table of docs/RUNNING.md."""
+    from pipeline.app import EXIT_STATUS
+
+    rows = [f"| {code} | {text} |" for code, text in sorted(EXIT_STATUS.items())]
+    return "\n".join(["| exit status | meaning |", "|---|---|", *rows]) + "\n"
+
+
+def update_running(text: str) -> str:
+    """``text`` (docs/RUNNING.md) with its exit-status table rewritten."""
+    if text.count(EXIT_BEGIN) != 1 or text.count(EXIT_END) != 1:
+        raise ValueError(f"needs one {EXIT_BEGIN} ... {EXIT_END} pair")
+    head, rest = text.split(EXIT_BEGIN)
+    return f"{head}{EXIT_BEGIN}\n{exit_status_markdown()}{EXIT_END}{rest.split(EXIT_END)[1]}"
+
+
 # ---------------------------------------------------------------------------------------
 # command line
 
 
 def main(argv: list[str] | None = None) -> int:
-    """``python -m pipeline.reference --markdown | --update-doc [PATH]``."""
+    """``python -m pipeline.reference --markdown | --update-doc [PATH] | --update-running [PATH]``."""
     from pipeline.atomic import atomic_write
 
     parser = argparse.ArgumentParser(
@@ -478,7 +500,15 @@ def main(argv: list[str] | None = None) -> int:
     what.add_argument("--update-doc", nargs="?", const=CONFIG_DOC, type=Path, metavar="PATH",
                       help="rewrite PATH with the built-in entries (default: docs/CONFIG.md "
                            "of this checkout)")
+    what.add_argument("--update-running", nargs="?", const=RUNNING_DOC, type=Path,
+                      metavar="PATH", help="rewrite the exit-status table of PATH (default: "
+                                           "docs/RUNNING.md of this checkout)")
     args = parser.parse_args(argv)
+    if args.update_running is not None:
+        text = update_running(args.update_running.read_text(encoding="utf-8"))
+        with atomic_write(args.update_running, "w", encoding="utf-8") as f:
+            f.write(text)
+        return 0
     if args.update_doc is not None:
         with atomic_write(args.update_doc, "w", encoding="utf-8") as f:
             f.write(markdown(builtin_only=True))

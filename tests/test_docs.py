@@ -237,3 +237,29 @@ def test_config_reference_is_the_generated_one(tmp_path):
     subprocess.run([sys.executable, "-m", "pipeline.reference", "--update-doc", str(copy)],
                    cwd=ROOT, check=True, capture_output=True, timeout=300)
     assert copy.read_text(encoding="utf-8") == read(doc)
+
+
+# ------------------------------------------------------------------ docs/RUNNING.md
+def test_exit_status_table_is_the_generated_one(tmp_path):
+    """docs/RUNNING.md's exit-status table is ``pipeline.app.EXIT_STATUS``, as ``python -m
+    pipeline.reference --update-running`` writes it (``aoa-run --help`` prints the same
+    statuses); the command rewrites a stale copy and leaves the rest of the file alone."""
+    import subprocess
+    import sys
+
+    from pipeline import reference
+    from pipeline.app import EXIT_STATUS
+
+    doc = ROOT / "docs" / "RUNNING.md"
+    text = read(doc)
+    assert reference.update_running(text) == text, \
+        "docs/RUNNING.md is stale: run python -m pipeline.reference --update-running"
+    table = text.split(reference.EXIT_BEGIN)[1].split(reference.EXIT_END)[0]
+    assert [line.split(" | ")[0].lstrip("| ") for line in table.strip().splitlines()[2:]] == \
+        [str(code) for code in sorted(EXIT_STATUS)] == ["0", "1", "2", "3", "130", "143"]
+    stale = text.replace("| 143 |", "| 142 |")
+    copy = tmp_path / "RUNNING.md"
+    copy.write_text(stale, encoding="utf-8")
+    subprocess.run([sys.executable, "-m", "pipeline.reference", "--update-running", str(copy)],
+                   cwd=ROOT, check=True, capture_output=True, timeout=300)
+    assert copy.read_text(encoding="utf-8") == text
