@@ -461,6 +461,31 @@ def test_compiled_mixture_innovation_is_the_numpy_arithmetic_bit_for_bit(B):
             assert np.isnan(got[0][0])
 
 
+@pytest.mark.parametrize("C", [1, 2, 3, 7, 8, 9, 16, 17, 25, 49, 121, 128])
+def test_compiled_moment_match_is_numpys_bit_for_bit(C):
+    """gsukf_kernel.moment_match against gsukf.moment_match on random banks with dead slots,
+    headings across the +-pi seam and every size of numpy's pairwise sum (below 8 terms, one
+    block, a remainder), for the angle and the plain heading."""
+    from aoa_ipp.estimators import gsukf_kernel
+    if not gsukf_kernel.HAVE_NUMBA:
+        pytest.skip("numba is not installed")
+    rng = np.random.default_rng(C)
+    for N in (1, 3, 50):
+        means = rng.normal(size=(N, C, 3)) * [1.0, 1.0, 0.5]
+        means[: N // 2 + 1, :, 2] = wrap(np.pi + 0.2 * rng.normal(size=(N // 2 + 1, C)))
+        A = rng.normal(size=(N, C, 3, 3)) * 0.1
+        covs = A @ np.swapaxes(A, -1, -2)
+        weights = np.where(rng.uniform(size=(N, C)) < 0.6, rng.uniform(size=(N, C)), 0.0)
+        weights[:, 0] = np.maximum(weights[:, 0], 0.1)
+        covs[weights == 0] = np.nan  # a dead slot's values are never read
+        ref = means[np.arange(N), np.argmax(weights, axis=-1)]
+        for model in (MODEL, LG):
+            want = moment_match(means, covs, weights, model, ref)
+            got = gsukf_kernel.moment_match(means, covs, weights, ref, model.heading_is_angle)
+            for a, b in zip(want, got):
+                assert np.array_equal(a, b), (N, model.heading_is_angle)
+
+
 def wrap_residuals(d):
     d = d.copy()
     d[..., 2] = wrap(d[..., 2])

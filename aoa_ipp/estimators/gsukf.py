@@ -208,8 +208,19 @@ class GaussianSumUKF(Estimator):
         if single.all():
             return one_m.copy(), one_P.copy()
         with np.errstate(invalid="ignore", over="ignore"):
-            mm, mP = moment_match(means, covs, np.exp(log_w), model, one_m)
+            mm, mP = self._moment_match(means, covs, np.exp(log_w), model, one_m)
         return (np.where(single[:, None], one_m, mm), np.where(single[:, None, None], one_P, mP))
+
+    def _moment_match(self, means, covs, weights, model, reference):
+        """:func:`moment_match` of banks (N, C, ...), compiled where the UKF step is (the same
+        bits, :func:`aoa_ipp.estimators.gsukf_kernel.moment_match`)."""
+        if (self.compiled is not False and gsukf_kernel.HAVE_NUMBA
+                and weights.shape[-1] <= gsukf_kernel.PAIRWISE_BLOCK):
+            return gsukf_kernel.moment_match(
+                np.ascontiguousarray(means, dtype=float), np.ascontiguousarray(covs, dtype=float),
+                np.ascontiguousarray(weights, dtype=float),
+                np.ascontiguousarray(reference, dtype=float), bool(model.heading_is_angle))
+        return moment_match(means, covs, weights, model, reference)
 
     def _merge(self, state, model):
         """Greedy merging, heaviest component first, of the runs with several components."""
@@ -298,8 +309,8 @@ class GaussianSumUKF(Estimator):
         with np.errstate(invalid="ignore", over="ignore"):
             best = np.argmax(log_w, axis=-1)
             ref = m_p[np.arange(m_p.shape[0]), best]
-            mean, cov = moment_match(m_p, P_p, np.where(np.isfinite(log_w), np.exp(log_w), 0.0),
-                                     model, ref)
+            mean, cov = self._moment_match(m_p, P_p, np.where(np.isfinite(log_w), np.exp(log_w), 0.0),
+                                           model, ref)
         n, C = m_p.shape[0], p.grid**2
         means, covs, new_w = np.empty((n, C, 3)), np.empty((n, C, 3, 3)), np.empty((n, C))
         for j in range(n):

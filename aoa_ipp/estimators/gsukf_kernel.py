@@ -1,8 +1,11 @@
 """Compiled (numba) parts of the Gaussian-sum UKF (:mod:`aoa_ipp.estimators.gsukf`).
 
-:func:`mixture_innovation` is the mixture's predictive innovation, its NIS and the
-components' log-likelihoods, the numpy path's arithmetic in its order (the same bits for two
-to seven beacons; with one, numpy sums over the slots pairwise).
+:func:`moment_match` is the summary's (and the re-split's) moment matching of a bank, and
+:func:`mixture_innovation` the mixture's predictive innovation, its NIS and the
+components' log-likelihoods: each the numpy path's arithmetic in numpy's own order of every
+sum (over a leading axis one term after the other, over the last axis pairwise, as
+:func:`_pairwise`), so the same bits. ``mixture_innovation`` is used for two to seven
+beacons only: with one, numpy sums its slots pairwise as well.
 
 :func:`merge_candidates` is the merge's pre-filter: which runs have a pair of live
 components close enough that the exact, greedy merge loop must look at them. It decides
@@ -18,7 +21,8 @@ import numpy as np
 from .._numba import HAVE_NUMBA, njit, njit_vector
 from ..kernels import chol3, wrap
 
-__all__ = ["HAVE_NUMBA", "MARGIN", "merge_candidates", "mixture_innovation"]
+__all__ = ["HAVE_NUMBA", "MARGIN", "PAIRWISE_BLOCK", "merge_candidates", "mixture_innovation",
+           "moment_match"]
 
 #: the pre-filter's relative margin on the merge threshold
 MARGIN = 1e-6
@@ -127,3 +131,102 @@ def mixture_innovation(w_pred, active, nu, S, nis_c, logdet_c, heard):
         for c in range(C):
             log_lik[n, c] = -0.5 * ((nis_c[n, c] if k > 0 else 0.0) + logdet_c[n, c])
     return nis, dof, log_lik
+
+
+#: numpy's pairwise summation handles at most this many terms in one block
+PAIRWISE_BLOCK = 128
+
+
+@njit
+def _pairwise(a, start, n):
+    """numpy's ``pairwise_sum`` of ``a[start:start + n]`` (a 1-D float array), for n <= 128:
+    sequential from 0 below 8 terms, else eight interleaved partial sums combined as a tree,
+    then the rest one by one."""
+    if n < 8:
+        res = 0.0
+        for i in range(n):
+            res += a[start + i]
+        return res
+    r0, r1, r2, r3 = a[start], a[start + 1], a[start + 2], a[start + 3]
+    r4, r5, r6, r7 = a[start + 4], a[start + 5], a[start + 6], a[start + 7]
+    i = 8
+    while i < n - n % 8:
+        r0 += a[start + i]
+        r1 += a[start + i + 1]
+        r2 += a[start + i + 2]
+        r3 += a[start + i + 3]
+        r4 += a[start + i + 4]
+        r5 += a[start + i + 5]
+        r6 += a[start + i + 6]
+        r7 += a[start + i + 7]
+        i += 8
+    res = ((r0 + r1) + (r2 + r3)) + ((r4 + r5) + (r6 + r7))
+    while i < n:
+        res += a[start + i]
+        i += 1
+    return res
+
+
+@njit
+def _reduce_last(a):
+    """``a.sum()`` of a contiguous 1-D float array of at most 128 terms as numpy's add.reduce
+    takes it: its identity 0 plus the pairwise sum of every term."""
+    return 0.0 + _pairwise(a, 0, a.shape[0])
+
+
+@njit
+def moment_match(means, covs, weights, reference, heading_is_angle):
+    """:func:`aoa_ipp.estimators.gsukf.moment_match` of (N, C, 3), (N, C, 3, 3), (N, C) with
+    reference (N, 3), C <= 128, in numpy's order of every sum (over the slots one after the
+    other where numpy reduces a leading axis, pairwise where it reduces the last), so the
+    same bits."""
+    N, C = weights.shape
+    mean = np.empty((N, 3))
+    cov = np.empty((N, 3, 3))
+    w = np.empty(C)
+    x = np.empty(C)
+    m_safe = np.empty((C, 3))
+    for n in range(N):
+        for c in range(C):
+            w[c] = weights[n, c] if weights[n, c] > 0 else 0.0
+        total = _reduce_last(w)
+        for c in range(C):
+            w[c] = w[c] / total
+            for k in range(3):
+                m_safe[c, k] = means[n, c, k] if weights[n, c] > 0 else reference[n, k]
+        for k in range(2):
+            acc = w[0] * m_safe[0, k]
+            for c in range(1, C):
+                acc += w[c] * m_safe[c, k]
+            mean[n, k] = acc
+        if heading_is_angle:
+            ref = reference[n, 2]
+            for c in range(C):
+                x[c] = wrap(m_safe[c, 2] - ref) * w[c]
+            mean[n, 2] = wrap(ref + _reduce_last(x))
+        else:
+            for c in range(C):
+                x[c] = w[c] * m_safe[c, 2]
+            mean[n, 2] = _reduce_last(x)
+        for i in range(3):
+            for j in range(3):
+                acc = 0.0
+                for c in range(C):
+                    di = m_safe[c, i] - mean[n, i]
+                    dj = m_safe[c, j] - mean[n, j]
+                    if heading_is_angle:
+                        if i == 2:
+                            di = wrap(di)
+                        if j == 2:
+                            dj = wrap(dj)
+                    P = covs[n, c, i, j] if weights[n, c] > 0 else 0.0
+                    term = w[c] * (P + di * dj)
+                    acc = term if c == 0 else acc + term
+                cov[n, i, j] = acc
+        for i in range(3):
+            for j in range(i + 1, 3):
+                a = 0.5 * (cov[n, i, j] + cov[n, j, i])
+                b = 0.5 * (cov[n, j, i] + cov[n, i, j])
+                cov[n, i, j], cov[n, j, i] = a, b
+            cov[n, i, i] = 0.5 * (cov[n, i, i] + cov[n, i, i])
+    return mean, cov
