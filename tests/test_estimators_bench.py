@@ -97,3 +97,15 @@ def test_timing_takes_turns_and_keeps_the_least(tmp_path):
         assert len(c["cpu_time_per_run_s_all"]) == 3
         assert c["cpu_time_per_run_s"] == min(c["cpu_time_per_run_s_all"])
         assert c["cpu_time_vs_ukf"] == pytest.approx(c["cpu_time_per_run_s"] / cells[0]["cpu_time_per_run_s"])
+
+
+def test_documents_show_the_committed_table():
+    """docs/RESULTS.md's estimator table and README.md's summary are what ``--table
+    --update`` made of bench/results/estimators_table.json: a number edited by hand, or a
+    table regenerated without ``--update``, fails here."""
+    rows = json.loads((ROOT / "bench" / "results" / "estimators_table.json").read_text())["rows"]
+    for key, make in (("table", bench.table_markdown), ("summary", bench.summary_markdown)):
+        path, begin, end = bench.DOCS[key]
+        shown = path.read_text().split(begin)[1].split(end)[0].strip("\n")
+        assert shown == make(rows).strip("\n"), \
+            f"{path.name} is stale: run python bench/estimators.py --table DIR --update"
