@@ -28,6 +28,13 @@ CASES = {
 }
 
 
+#: planners whose reported cost is ``np.linalg.det`` of the filter's covariance (LU by the
+#: BLAS's LAPACK, whose last bits depend on the kernel it picks for the CPU: 3 of the 93
+#: logged costs of s1_loss_straight differ by up to 3.6e-15 relative on an AVX-512 ICL
+#: machine from the one the reference was written on); every state is held bit for bit
+LAPACK_COST = ("straight", "loiter")
+
+
 @pytest.mark.parametrize("case", sorted(CASES))
 def test_simulate_is_bit_identical_to_the_stored_reference(case):
     scenario_kw, planner, planner_kw, estimator, seed, runs = CASES[case]
@@ -37,6 +44,10 @@ def test_simulate_is_bit_identical_to_the_stored_reference(case):
                    seed, runs)
     with np.load(REFERENCE) as ref:
         for name in ("truth", "estimate", "covariance", "omega", "bearings", "nis", "objective"):
+            if name == "objective" and planner in LAPACK_COST:
+                # LAPACK's determinant: its last bits are the BLAS's kernel for this CPU's
+                np.testing.assert_allclose(out.objective, ref[f"{case}/objective"], rtol=1e-13)
+                continue
             assert np.array_equal(getattr(out, name), ref[f"{case}/{name}"], equal_nan=True), name
         if planner_kw.get("exact"):
             fast_kw = {**planner_kw, "exact": False}
