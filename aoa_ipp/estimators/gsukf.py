@@ -336,7 +336,6 @@ class GaussianSumUKF(Estimator):
             sub = {k: state[k][rest] for k in ("means", "covs", "log_weights")}
             parts.append((rest, *self._step_bank(sub, omega[rest], z[rest], heard[rest],
                                                  beacons[rest], model)))
-        # the slots a part leaves out (a width-1 bank not re-split) copy its first, weight 0
         new = {"means": np.empty((N, C, 3)), "covs": np.empty((N, C, 3, 3)),
                "log_weights": np.full((N, C), -np.inf)}
         out = {f: np.empty((N,) + getattr(parts[0][2], f).shape[1:],
@@ -345,7 +344,8 @@ class GaussianSumUKF(Estimator):
             w = bank["log_weights"].shape[1]
             new["log_weights"][r, :w] = bank["log_weights"]
             for k in ("means", "covs"):
-                new[k][r] = bank[k][:, :1] if w < C else bank[k]
+                if w < C:  # a width-1 bank not re-split: the other slots copy it, weight 0
+                    new[k][r] = bank[k][:, :1]
                 new[k][r, :w] = bank[k]
             for f in _OUTPUT_FIELDS:
                 out[f][r] = getattr(o, f)
