@@ -150,6 +150,9 @@ def _analyze_one(cell_dir: Path, opts: dict, keep_cell: bool = False) -> tuple:
     """:func:`analyze_cell` for one cell of a sweep, never raising: (metrics or None, the
     error for summary.csv, the error as printed, the replication key, lines to print under
     the cell's progress line, the loaded cell if ``keep_cell``)."""
+    from pipeline.allocator import retain_freed_memory
+
+    retain_freed_memory()  # as in aoa-run's workers: freed arrays reused, not faulted in again
     try:
         m, cell = analyze_cell(cell_dir, **opts)
     except CellError as exc:

@@ -414,13 +414,18 @@ def sweep_and_projection(result: dict, runs: int, workdir: Path | None, reps: in
     result["replications"] = replications_projection(result["batched"], result[key])
 
 
+#: what pipeline.allocator.retain_freed_memory did in this process (set by main): the
+#: benchmarks measure with the malloc setting of aoa-run's workers
+ALLOCATOR = {"this process": None}
+
+
 def stamp(result: dict, *sections: str) -> None:
     """Record when (and at what load) ``sections`` of ``result`` were measured, in
     ``result["dates"]``: a merged section keeps its own date (``bench/report.py`` prints it)."""
     dates = result.setdefault("dates", {})
     for s in sections:
         dates[s] = {"measured": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
-                    "load_average": list(os.getloadavg())}
+                    "load_average": list(os.getloadavg()), "allocator": ALLOCATOR["this process"]}
 
 
 def bench_analysis(cell: Path | None, workdir: Path | None, repeats: int = 5) -> dict:
@@ -488,8 +493,13 @@ def main(argv=None):
     args.out.mkdir(parents=True, exist_ok=True)
     import numba
 
+    from pipeline.allocator import retain_freed_memory
+
+    ALLOCATOR["this process"] = retain_freed_memory()
+
     result = {"machine": {"platform": platform.platform(), "python": platform.python_version(),
-                          "cpus": os.cpu_count(), "numpy": np.__version__, "numba": numba.__version__},
+                          "cpus": os.cpu_count(), "numpy": np.__version__, "numba": numba.__version__,
+                          "allocator": ALLOCATOR["this process"]},
               "started": time.strftime("%Y-%m-%dT%H:%M:%S%z")}
     path = args.out / "bench.json"
     import engine
@@ -498,6 +508,7 @@ def main(argv=None):
         def measure(result):
             print("bench: the look-ahead engine against its slow path (LSLA l=4, m=7, 50 vehicles)", flush=True)
             result["engine"] = engine.measure()
+            result["engine"]["allocator"] = ALLOCATOR["this process"]
             if args.engine_against:
                 print(f"bench: the engine against revision {args.engine_against}'s, side by side", flush=True)
                 result["engine_against"] = engine.against(args.engine_against)
@@ -529,6 +540,7 @@ def main(argv=None):
         def measure(result):
             print("bench: deep planners (tree, cem) at their defaults, one vehicle", flush=True)
             result["deep"] = {"machine": result.get("machine"), "load_average": os.getloadavg(),
+                              "allocator": ALLOCATOR["this process"],
                               "measured": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
                               "rows": bench_deep(beliefs)}
         return merge_into(path, result, "section deep", measure)

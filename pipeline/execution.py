@@ -143,9 +143,11 @@ def run_batch(config: dict, cell_dir: str, runs: list[int], code_hash: str | Non
     the cell's code version; a worker that imports other code (a Dask worker with another
     install) simulates nothing and marks the batch failed.
     """
+    from pipeline.allocator import retain_freed_memory
     from pipeline.build import build_estimator, build_planner, build_scenario
     from pipeline.log_writer import write_run
 
+    retain_freed_memory()
     runs = [int(r) for r in runs]
     faults = parse_faults(os.environ.get(FAULT_ENV))
     if any(faults.get(r) == "exit" for r in runs):
