@@ -2,6 +2,9 @@
 RIG vs LSLA decision time, and the full Tables 2-3 sweep split into its stages.
 
 Writes ``bench/results/bench.json`` (and ``decision_time.png``); never part of `make test`.
+Each section is merged into the file as soon as it is measured, with its date and load: the
+sections a run does not measure keep theirs (a ``--only`` section, a measured
+``REPLICATIONS=10``, which the full run's one-sweep projection does not replace).
 All timings are medians over repeats after warm-up, measured side by side in one process, so
 ratios are meaningful on a shared, noisy machine; the spread (25th-75th percentile) is
 reported with each median.
@@ -54,6 +57,7 @@ from filterpy_reference import lsla_decide as filterpy_lsla_decide  # noqa: E402
 from aoa_ipp.beacons import RandomWaypointBeacons  # noqa: E402
 from aoa_ipp.model import ModelParams  # noqa: E402
 from aoa_ipp.planners import Belief, make_planner  # noqa: E402
+from aoa_ipp.planners.lsla import LSLA  # noqa: E402
 from aoa_ipp.simulate import Scenario, simulate  # noqa: E402
 from aoa_ipp.ukf import UKFParams  # noqa: E402
 
@@ -111,7 +115,7 @@ def bench_filterpy(beliefs):
     rows = []
     for l, m in ((3, 3), (3, 5), (4, 7)):
         ours = make_planner("lsla", l=l, m=m)
-        numpy_backend = make_planner("lsla", l=l, m=m, backend="numpy")
+        numpy_backend = LSLA(l=l, m=m, backend="numpy")
         args = (b1.mean[0], b1.cov[0], b1.beacons[0], MODEL, l, m)
         ref_omega, ref_cost = filterpy_lsla_decide(*args)
         decision, _ = ours.decide(None, b1, MODEL, UKF)
@@ -398,10 +402,11 @@ def bench_leaderboard(runs: int) -> dict:
     return result
 
 
-def sweep_and_projection(result: dict, runs: int, workdir: Path | None, reps: int = 1) -> None:
+def sweep_and_projection(result: dict, runs: int, workdir: Path | None, reps: int = 1,
+                         projection: bool = True) -> None:
     """``result["sweep"]`` (:func:`bench_sweep`, in ``workdir`` or a temporary directory;
-    with ``reps`` > 1 ``result["sweep_replications"]``, the sweep over that many seeds) and
-    ``result["replications"]`` from it and ``result["batched"]``."""
+    with ``reps`` > 1 ``result["sweep_replications"]``, the sweep over that many seeds) and,
+    unless not ``projection``, ``result["replications"]`` from it and ``result["batched"]``."""
     print(f"bench: full Tables 2-3 sweep with {runs} runs per cell, {reps} replication(s)",
           flush=True)
     where = workdir or Path(tempfile.mkdtemp(prefix="aoa-bench-"))
@@ -411,7 +416,8 @@ def sweep_and_projection(result: dict, runs: int, workdir: Path | None, reps: in
     finally:
         if workdir is None:
             shutil.rmtree(where, ignore_errors=True)
-    result["replications"] = replications_projection(result["batched"], result[key])
+    if projection:
+        result["replications"] = replications_projection(result["batched"], result[key])
 
 
 #: what pipeline.allocator.retain_freed_memory did in this process (set by main): the
@@ -552,32 +558,53 @@ def main(argv=None):
             sweep_and_projection(result, args.sweep_runs, args.workdir, args.reps)
             stamp(result, "sweep" if args.reps == 1 else "sweep_replications")
         return merge_into(path, result, "sections batched, sweep, replications", measure)
+    # Everything: each section is merged into bench.json as soon as it is measured, so the
+    # sections this run does not measure (--only ones) keep their own dates, and an
+    # interrupted run keeps what it measured.
+    merged = json.loads(path.read_text()) if path.is_file() else {}
+    merged.update(machine=result["machine"], started=result["started"])
+    merged.pop("finished", None)
+
+    def save(*sections: str) -> None:
+        stamp(merged, *sections)
+        path.write_text(json.dumps(merged, indent=2))
+
     print("bench: LSLA single-vehicle decision latency", flush=True)
-    result["lsla_latency"] = bench_lsla_latency(beliefs)
+    merged["lsla_latency"] = bench_lsla_latency(beliefs)
+    save("lsla_latency")
     print("bench: node-by-node filterpy 2.0.0 vs ours", flush=True)
-    result["filterpy_comparison"] = bench_filterpy(beliefs)
+    merged["filterpy_comparison"] = bench_filterpy(beliefs)
+    save("filterpy_comparison")
     print("bench: batched throughput (100 runs deciding together)", flush=True)
-    result["batched"] = bench_batched(beliefs)
+    merged["batched"] = bench_batched(beliefs)
+    save("batched")
     print("bench: the look-ahead engine against its slow path (LSLA l=4, m=7, 50 vehicles)", flush=True)
-    result["engine"] = engine.measure()
+    merged["engine"] = engine.measure()
+    merged["engine"]["allocator"] = ALLOCATOR["this process"]
+    save("engine")
     print("bench: RIG replan time vs samples", flush=True)
-    result["rig"] = bench_rig(beliefs)
-    stamp(result, "lsla_latency", "filterpy_comparison", "batched", "rig")
-    decision_time_figure(result["lsla_latency"], result["rig"], args.out / "decision_time.png")
+    merged["rig"] = bench_rig(beliefs)
+    save("rig")
+    decision_time_figure(merged["lsla_latency"], merged["rig"], args.out / "decision_time.png")
     if not args.skip_sweep:
-        sweep_and_projection(result, args.sweep_runs, args.workdir)
-        stamp(result, "sweep")
+        measured = merged.get("replications") or {}
+        keep = measured.get("measured_reps", 1) > 1  # a measured REPLICATIONS=10 stays
+        sweep_and_projection(merged, args.sweep_runs, args.workdir,
+                             projection=not keep)
+        save("sweep")
     if args.speed_runs:
         import sweep_speed
 
         print(f"bench: sweep CPU per run, old ({sweep_speed.BASELINE}) and new side by side", flush=True)
-        result["sweep_speed"] = sweep_speed.measure(args.speed_runs, 1, sweep_speed.BASELINE)
+        merged["sweep_speed"] = sweep_speed.measure(args.speed_runs, 1, sweep_speed.BASELINE)
+        save("sweep_speed")
     print("bench: reading and analysing a 100-run cell, old and new side by side", flush=True)
-    result["analysis_speed"] = bench_analysis(args.analysis_cell, args.workdir,
+    merged["analysis_speed"] = bench_analysis(args.analysis_cell, args.workdir,
                                               args.analysis_repeats)
-    result["finished"] = time.strftime("%Y-%m-%dT%H:%M:%S%z")
-    path.write_text(json.dumps(result, indent=2))
+    merged["finished"] = time.strftime("%Y-%m-%dT%H:%M:%S%z")
+    save("analysis_speed")
     print(f"bench: wrote {path}")
+    result = merged
     from report import markdown
 
     print(markdown(result))
