@@ -13,7 +13,9 @@ of ``analysis.cli.analyze_cell`` on a second copy in a process that has analysed
 one: what each further cell costs a worker of a sweep's analysis, without the fixed costs
 of a process (imports, numba's first call, matplotlib's mathtext parser). Old and new alternate, so both see the same
 machine load; medians with the lowest and highest. The outputs of the last round (stdout,
-metrics.json, series.csv, the figures) are compared byte for byte.
+metrics.json, series.csv, the figures) are compared byte for byte; where they differ, the
+keys of metrics.json whose values differ and the keys only the new code writes are recorded
+(changes of the results since the baseline, which the speed-ups did not make).
 """
 from __future__ import annotations
 
@@ -109,7 +111,8 @@ def measure(cell, baseline: str = BASELINE, repeats: int = 5) -> dict:
     runs = sum(1 for f in cell.glob("run_*.mcap"))
     trees = {}
     cpu: dict[str, list[float]] = {}
-    identical = True
+    differing: dict[str, list[str]] = {}
+    metrics_diff: dict[str, list[str]] = {}
     load = list(os.getloadavg())
     with tempfile.TemporaryDirectory(prefix="aoa-analysis-speed-") as tmp:
         tmp = Path(tmp)
@@ -127,11 +130,18 @@ def measure(cell, baseline: str = BASELINE, repeats: int = 5) -> dict:
                                              _copy_cell(cell, copy.parent / "warm2" / cell.name),
                                              figures)
                         cpu.setdefault(f"{key}, warm process", []).append(warm)
-                    outputs[key] = [stdout] + [
-                        (copy / f).read_bytes() if (copy / f).exists() else None
-                        for f in OUTPUTS if figures or f.endswith((".json", ".csv"))]
+                    outputs[key] = {"stdout": stdout.encode(), **{
+                        f: (copy / f).read_bytes() if (copy / f).exists() else None
+                        for f in OUTPUTS if figures or f.endswith((".json", ".csv"))}}
             for kind in ("figures", "no figures"):
-                identical &= outputs[f"old, {kind}"] == outputs[f"new, {kind}"]
+                old, new = outputs[f"old, {kind}"], outputs[f"new, {kind}"]
+                for f in old:
+                    if old[f] != new[f] and f not in differing.setdefault(kind, []):
+                        differing[kind].append(f)
+                if old["metrics.json"] != new["metrics.json"]:
+                    m_old, m_new = (json.loads(x) for x in (old["metrics.json"], new["metrics.json"]))
+                    metrics_diff = {"changed": sorted(k for k in m_old if m_old[k] != m_new.get(k)),
+                                    "new": sorted(k for k in m_new if k not in m_old)}
             shutil.rmtree(tmp / f"r{repeat}")
     stats = {key: {"median_s": statistics.median(v), "min_s": min(v), "max_s": max(v),
                    "values_s": v} for key, v in cpu.items()}
@@ -140,7 +150,9 @@ def measure(cell, baseline: str = BASELINE, repeats: int = 5) -> dict:
             "speedup": {kind: stats[f"old, {kind}"]["median_s"] / stats[f"new, {kind}"]["median_s"]
                         for kind in ("figures", "no figures", "figures, warm process",
                                      "no figures, warm process")},
-            "outputs_identical": bool(identical), "load_average": load + list(os.getloadavg()),
+            "outputs_identical": not any(differing.values()),
+            "outputs_differing": differing, "metrics_json_difference": metrics_diff,
+            "load_average": load + list(os.getloadavg()),
             "measured": time.strftime("%Y-%m-%dT%H:%M:%S%z")}
 
 

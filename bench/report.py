@@ -47,6 +47,22 @@ def _verdict(ok: bool) -> str:
     return "met" if ok else "missed"
 
 
+def _outputs(a: dict, kind: str) -> str:
+    """How the analysis outputs of the new code compare with the baseline's."""
+    differing = (a.get("outputs_differing") or {}).get(kind)
+    if differing is None:
+        return f"outputs identical: {a['outputs_identical']}"
+    if not differing:
+        return "outputs identical: True"
+    d = a.get("metrics_json_difference") or {}
+    others = [f for f in differing if f != "metrics.json"]
+    what = ", ".join(others) + (" differs" if len(others) == 1 else " differ")
+    metrics = (f"metrics.json: {', '.join(d.get('changed', [])) or 'no value'} changed, "
+               f"{len(d.get('new', []))} new keys" if "metrics.json" in differing else "")
+    return "; ".join(x for x in (what if others else "", metrics) if x) + \
+        " (results changed since the baseline)"
+
+
 def rows(result: dict) -> list[Row]:
     """Every row of the performance table, in a reader's order: one decision, many decisions
     together, the sweep, its replications, the deep planners."""
@@ -129,7 +145,7 @@ def rows(result: dict) -> list[Row]:
             new, old = a["cpu_s"][f"new, {kind}"], a["cpu_s"][f"old, {kind}"]
             out.append(Row("analysis_speed", f"`aoa-analyze` CPU of a {a['runs']}-run cell, {kind} "
                            f"(median, min-max; code of {a['baseline']} {old['median_s']:.2f} s, "
-                           f"x{a['speedup'][kind]:.2f}; outputs identical: {a['outputs_identical']})",
+                           f"x{a['speedup'][kind]:.2f}; {_outputs(a, kind)})",
                            "<= 1 s", f"{new['median_s']:.2f} s ({new['min_s']:.2f}-{new['max_s']:.2f})",
                            _verdict(new["median_s"] <= 1.0)))
             warm = a["cpu_s"].get(f"new, {kind}, warm process")

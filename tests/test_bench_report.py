@@ -69,3 +69,14 @@ def test_splice_needs_one_pair_of_markers():
         report.splice("no markers here", "x")
     assert report.splice(f"a\n{report.BEGIN}\nold\n{report.END}\nb", "new") == \
         f"a\n{report.BEGIN}\nnew\n{report.END}\nb"
+
+
+def test_the_analysis_rows_say_which_outputs_differ_from_the_baseline():
+    a = {"outputs_identical": False,
+         "outputs_differing": {"figures": ["stdout", "metrics.json"], "no figures": []},
+         "metrics_json_difference": {"changed": ["avg_objective_ci"], "new": ["x", "y"]}}
+    assert report._outputs(a, "figures") == (
+        "stdout differs; metrics.json: avg_objective_ci changed, 2 new keys "
+        "(results changed since the baseline)")
+    assert report._outputs(a, "no figures") == "outputs identical: True"
+    assert report._outputs({"outputs_identical": True}, "figures") == "outputs identical: True"
