@@ -340,3 +340,43 @@ def test_around_vehicle_samples_the_square_around_each_estimate():
         bel.mean, bel.cov, bel.beacons, bel.heard, [np.random.default_rng(r) for r in range(2)],
         MODEL, UKF)
     assert not np.array_equal(far[1].position, local[1].position)
+
+
+@pytest.mark.parametrize("exact", [False, True], ids=["poly_atan2", "libm_atan2"])
+@pytest.mark.parametrize("objective", ["posterior", "predicted", "trace"])
+def test_compiled_edge_propagation_is_the_step_by_step_loop_bit_for_bit(objective, exact):
+    """propagate_edges in one compiled call (lsla_kernel.propagate_straight) against its
+    step-by-step Python loop: every end covariance, objective and feasibility bit for bit,
+    on edges of 1-40 steps (ties and a single edge included), headings at and across the
+    +-pi seam, beacons not heard, an edge passing within d_min of a beacon, and a parent
+    whose covariance is not positive definite."""
+    from aoa_ipp.planners.rig import propagate_edges
+
+    rng = np.random.default_rng(7)
+    for E, B in ((1, 3), (2, 1), (17, 3), (60, 4)):
+        start = rng.uniform(-3.0, 3.0, (E, 2))
+        direction = rng.uniform(-np.pi, np.pi, E)
+        direction[: min(E, 3)] = [np.pi, -np.pi, np.nextafter(np.pi, 0.0)][: min(E, 3)]
+        n_steps = rng.integers(1, 41, E)
+        n_steps[: E // 3] = n_steps[0]  # ties in the sort
+        A = rng.normal(size=(E, 3, 3)) * [0.2, 0.2, 0.05]
+        cov = A @ np.swapaxes(A, 1, 2) + np.diag([0.01, 0.01, 0.001])
+        if E > 2:
+            cov[2] = np.diag([0.04, -0.01, 0.0076])  # not positive definite
+        beacons = rng.uniform(-4.0, 4.0, (E, B, 2))
+        heard = rng.uniform(size=(E, B)) < 0.8
+        if E > 4:  # a heard beacon on edge 4's path, 0.05 km past its first step
+            beacons[4, 0] = start[4] + (VT + 0.05) * np.array([np.cos(direction[4]), np.sin(direction[4])])
+            heard[4, 0] = True
+        args = (start, direction, n_steps, cov, beacons, heard, MODEL, UKF, objective, exact)
+        fast = propagate_edges(*args, compiled=True)
+        slow = propagate_edges(*args, compiled=False)
+        for a, b in zip(fast, slow):
+            assert a.dtype == b.dtype and a.shape == b.shape
+            assert np.array_equal(a, b, equal_nan=True)
+        assert np.array_equal(np.signbit(fast[0]), np.signbit(slow[0]))
+        if E > 4:
+            assert not fast[2][4]
+        if E > 2:
+            assert not fast[2][2]
+        assert fast[2].any()

@@ -77,6 +77,62 @@ def expand_nodes(mean, cov, omegas, beacons, heard, parents_per_run,
 
 
 @_njit
+def propagate_straight(start, u, direction, n_steps, cov, beacons, heard, d_min2,
+                       V, T, qdiag, sigma2, sigma2_min, range_linear, wm, wc, lam, redraw, exact):
+    """RIG's edge propagation in one call: E straight edges (omega = 0), edge e taking
+    ``n_steps[e]`` steps of the engine's UKF step (:func:`expand_level` with one child per
+    parent, predicted and updated covariances stored) from the parent's covariance
+    ``cov[e]``, its mean at step s ``[start[e] + s V T u[e], direction[e]]``.
+
+    The loop of :func:`aoa_ipp.planners.rig.propagate_edges` (its step-by-step oracle), which holds
+    the edges sorted longest first (``n_steps`` non-increasing, so the edges still moving
+    are a prefix), with the same operations in the same order: ``u`` (E, 2) the directions'
+    cos and sin, beacons (E, B, 2), heard (E, B), ``d_min2`` the squared minimum distance
+    to a heard beacon. Returns ``(P (E, 3, 3) the end covariances, P_pred_last (E, 3, 3)
+    the last predicted ones, clear (E,) whether every position after a step kept d_min
+    from the heard beacons)``; the model arguments are :func:`kernel_constants`'.
+    """
+    E = start.shape[0]
+    B = beacons.shape[1]
+    VT = V * T
+    P = cov.copy()
+    P_pred_last = np.empty_like(P)
+    clear = np.ones(E, dtype=np.bool_)
+    mean = np.empty((E, 3))
+    for e in range(E):
+        mean[e, 2] = direction[e]
+    zero_turn = np.zeros((1, 1))
+    k = E
+    n_max = n_steps[0] if E else 0
+    for s in range(n_max):
+        while k > 0 and n_steps[k - 1] <= s:
+            k -= 1
+        for e in range(k):
+            mean[e, 0] = start[e, 0] + (s * VT) * u[e, 0]
+            mean[e, 1] = start[e, 1] + (s * VT) * u[e, 1]
+        out = _expand_soa(mean[:k], P[:k], zero_turn, beacons[:k], heard[:k], 1,
+                          V, T, qdiag, sigma2, sigma2_min, range_linear, wm, wc, lam, redraw,
+                          exact, True, True)
+        p_pred, p_upd = out[1], out[2]
+        for e in range(k):
+            for a in range(3):
+                for b in range(3):
+                    P[e, a, b] = p_upd[e, 0, a, b]
+            if n_steps[e] == s + 1:
+                for a in range(3):
+                    for b in range(3):
+                        P_pred_last[e, a, b] = p_pred[e, 0, a, b]
+            px = start[e, 0] + ((s + 1) * VT) * u[e, 0]
+            py = start[e, 1] + ((s + 1) * VT) * u[e, 1]
+            for bb in range(B):
+                ox = beacons[e, bb, 0] - px
+                oy = beacons[e, bb, 1] - py
+                if heard[e, bb] and (ox * ox + oy * oy) < d_min2:
+                    clear[e] = False
+    return P, P_pred_last, clear
+
+
+@_njit
 def expand_scalar(mean, cov, omegas, beacons, heard, parents_per_run,
                   V, T, qdiag, sigma2, sigma2_min, range_linear, wm, wc, lam, redraw, need_update, store_cov):
     """The exact slow path of the engine, node by node: :func:`expand_nodes`' arguments

@@ -54,7 +54,7 @@ from ..model import ModelParams
 from ..objectives import OBJECTIVES, score
 from ..ukf import UKFParams
 from .._numba import HAVE_NUMBA
-from .lsla_kernel import expand_level, kernel_constants
+from .lsla_kernel import expand_level, kernel_constants, propagate_straight
 from ..registry import PlannerSpec, register_planner
 from ..schema import ParamError, Params, param, rules
 from .base import (Belief, Decision, LookaheadUKFParams, Planner, exact_param, lookahead_ukf_param,
@@ -189,7 +189,7 @@ _ZERO_TURN = np.zeros(1)
 
 
 def propagate_edges(start, direction, n_steps, cov, beacons, heard, model: ModelParams,
-                    ukf: UKFParams, objective: str, exact: bool):
+                    ukf: UKFParams, objective: str, exact: bool, compiled: bool = HAVE_NUMBA):
     """Propagate beliefs along E straight edges of ``n_steps`` Eq. 1 steps each (batched).
 
     Shapes: start (E, 2) the parents' positions, direction (E,) edge headings, n_steps (E,)
@@ -199,7 +199,9 @@ def propagate_edges(start, direction, n_steps, cov, beacons, heard, model: Model
     (E,), feasible (E,))``: the end covariance, its objective (``predicted``: the last
     predicted covariance) and whether every position of the edge keeps ``d_min`` from the
     heard beacons and the covariance stayed positive definite (objective finite). ``exact``:
-    libm's atan2 in the look-ahead (``RIGParams.exact``).
+    libm's atan2 in the look-ahead (``RIGParams.exact``). ``compiled``: the whole loop in one
+    call of :func:`aoa_ipp.planners.lsla_kernel.propagate_straight` (the default with numba),
+    else step by step from Python (the oracle of the compiled loop, bit for bit).
     """
     E = start.shape[0]
     VT = model.V * model.T
@@ -213,7 +215,13 @@ def propagate_edges(start, direction, n_steps, cov, beacons, heard, model: Model
     mean = np.empty((E, 3))
     mean[:, 2] = direction
     d_min2 = model.d_min**2
-    n_max = int(n_steps.max()) if E else 0
+    if compiled and E:
+        P, P_pred_last, feasible = propagate_straight(
+            np.ascontiguousarray(start, dtype=float), np.ascontiguousarray(u),
+            np.ascontiguousarray(direction, dtype=float), np.ascontiguousarray(n_steps, dtype=np.int64),
+            P, np.ascontiguousarray(beacons, dtype=float), np.ascontiguousarray(heard, dtype=np.bool_),
+            float(d_min2), *kernel_constants(model, ukf, exact))
+    n_max = int(n_steps.max()) if E and not compiled else 0
     for s in range(n_max):
         k = int(np.count_nonzero(n_steps > s))
         mean[:k, :2] = start[:k] + (s * VT) * u[:k]
