@@ -30,6 +30,7 @@ reported with each median.
     python bench/bench.py --only analysis --analysis-cell results/try  # on an existing cell
     python bench/bench.py --only rl_env   # the Gymnasium vector environment against
                                           # SyncVectorEnv, N = 1, 64, 1024 (bench/rl_env.py)
+    python bench/bench.py --only rig      # only RIG's replan time against its samples, merged
     python bench/bench.py --only leaderboard  # `make leaderboard` itself, timed (about an
                                           # hour; it rewrites docs/LEADERBOARD.md and its
                                           # figures, as make does), merged
@@ -486,7 +487,8 @@ def main(argv=None):
     ap.add_argument("--replications", "--reps", dest="reps", type=int, default=1,
                     help="with --only replications: measure the sweep with this many replications "
                          "(10: `make sweep REPLICATIONS=10` itself) instead of projecting from one")
-    ap.add_argument("--only", choices=("deep", "replications", "engine", "analysis", "rl_env", "leaderboard"),
+    ap.add_argument("--only", choices=("deep", "replications", "engine", "analysis", "rl_env", "leaderboard",
+                                       "rig"),
                     default=None,
                     help="run only this section and merge it into the existing bench.json")
     ap.add_argument("--engine-against", metavar="REV", default=None,
@@ -550,6 +552,12 @@ def main(argv=None):
                               "measured": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
                               "rows": bench_deep(beliefs)}
         return merge_into(path, result, "section deep", measure)
+    if args.only == "rig":
+        def measure(result):
+            print("bench: RIG replan time vs samples", flush=True)
+            result["rig"] = bench_rig(beliefs)
+            stamp(result, "rig")
+        return merge_into(path, result, "section rig", measure)
     if args.only == "replications":
         def measure(result):
             print("bench: batched throughput (100 runs deciding together)", flush=True)
