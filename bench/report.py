@@ -4,9 +4,9 @@
     python bench/report.py --update        # rewrite the tables of README.md and docs/PERFORMANCE.md
     python bench/report.py --check         # exit 1 when either differs from bench.json
 
-README.md holds the rows of one date (the most recent in bench.json), so that its numbers
-were measured on the same host on the same day; docs/PERFORMANCE.md holds every row with the
-date and load average it was measured at. Both tables sit between the marker comments
+README.md holds the rows with a target of one date (the most recent in bench.json), so that
+its numbers were measured on the same host on the same day; docs/PERFORMANCE.md holds every
+row with the date and load average it was measured at. Both tables sit between the marker comments
 ``<!-- bench-table:begin -->`` and ``<!-- bench-table:end -->`` and are written only here.
 
 A section's date and load come from ``bench.json``: the section's own ``measured`` and
@@ -205,7 +205,7 @@ def rows(result: dict) -> list[Row]:
                        f"{rp['node_evaluations_per_s']:.3g}/s over {rp['cores']} cores (a lower "
                        "bound)", f"<= {rp['target_s'] / 60:.0f} min",
                        f"{rp['kernel_bound_s'] / 60:.1f} min",
-                       _verdict(rp["kernel_bound_s"] <= rp["target_s"])))
+                       _verdict(rp["kernel_bound_s"] <= rp["target_s"]), readme=False))
     lb = result.get("leaderboard")
     if lb:
         band = lb.get("load_average_while_running")
@@ -240,7 +240,8 @@ NOT_IN_README = {"sweep_speed", "analysis_speed", "deep", "rl_env", "engine_agai
 
 def readme_table(result: dict) -> str:
     """The rows of the most recent day in bench.json, with that one date."""
-    all_rows = [r for r in rows(result) if r.readme and r.section not in NOT_IN_README]
+    all_rows = [r for r in rows(result)
+                if r.readme and r.target != "-" and r.section not in NOT_IN_README]
     day = max(_day(result, r.section) for r in all_rows)
     lines = ["| measure | target | measured | verdict | load |", "|---|---|---|---|---|"]
     lines += [f"| {r.measure} | {r.target} | {r.measured} | {r.verdict} | "

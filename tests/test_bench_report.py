@@ -38,13 +38,20 @@ def test_readme_table_has_one_date_and_the_numbers_of_bench_json():
     assert len(dates) == 1, dates
     # the sweep row carries bench.json's own number, rounded as printed
     assert f"{RESULT['sweep']['wall_total_s']:.0f} s" in table
-    # the rows of other days are not in README's table but are in the full one
+    # the rows of other days, and the rows without a target, are not in README's table but
+    # are in the full one
     (day,) = dates
-    older = [r for r in report.rows(RESULT) if report._day(RESULT, r.section) != day]
-    assert older
-    for r in older:
-        assert f"| {r.measure} |" not in table
-        assert f"| {r.measure} |" in report.full_table(RESULT)
+    aged = copy.deepcopy(RESULT)
+    aged.setdefault("dates", {})["rl_env"] = {"measured": "2020-01-01T00:00:00+0000",
+                                              "load_average": [1.0, 1.0, 1.0]}
+    older = [r for r in report.rows(aged) if report._day(aged, r.section) != day]
+    untargeted = [r for r in report.rows(RESULT) if r.target == "-"]
+    assert older and untargeted
+    for r in older + untargeted:
+        assert f"| {r.measure} |" not in report.readme_table(aged)
+        assert f"| {r.measure} |" in report.full_table(aged)
+    assert all(f"| {r.measure} |" in table for r in report.rows(RESULT)
+               if r.target != "-" and r.readme and r.section not in report.NOT_IN_README)
 
 
 def test_a_changed_measurement_makes_the_table_stale():
