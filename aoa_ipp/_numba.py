@@ -16,12 +16,21 @@ Numba checks each cached function against its own module's source only, not agai
 compiled functions it calls from other modules; so on import this module discards the cache
 files of every compiled module of the project when any of their sources has changed
 (:func:`invalidate_stale_caches`). The next calls compile again, once.
+
+Numba compiles a function once per combination of its arguments' types, and a read-only
+array is another type than a writeable one, a constant another type than a variable: the
+engine compiled for each would cost tens of seconds more on a fresh machine for nothing. So
+the Python callers of compiled functions pass their arrays through :func:`kernel_array`
+(C-contiguous and writeable), and compiled callers pass a constant argument as the type a
+Python call gives (``np.int64(1)``, ``np.bool_(True)``), never as a literal.
 """
 from __future__ import annotations
 
 import hashlib
 import os
 from pathlib import Path
+
+import numpy as np
 
 #: The options of :data:`njit`.
 NJIT_OPTIONS = {"cache": True, "fastmath": False, "nogil": True}
@@ -95,8 +104,16 @@ def invalidate_stale_caches(sources: list[Path], marker: Path) -> bool:
     return True
 
 
+def kernel_array(a, dtype=None) -> np.ndarray:
+    """``a`` as a compiled function takes it: a C-contiguous, writeable array (of ``dtype``),
+    ``a`` itself when it is one already, else a copy (np.broadcast_to's read-only view, say,
+    which is C-contiguous when it holds one element), so that each function is compiled for
+    one type of array whatever its callers pass (module docstring)."""
+    return np.require(a, dtype=dtype, requirements=("C", "W"))
+
+
 if HAVE_NUMBA:
     invalidate_stale_caches(compiled_sources(), MARKER)
 
 __all__ = ["HAVE_NUMBA", "MARKER", "NJIT_OPTIONS", "NJIT_VECTOR_OPTIONS", "PACKAGES", "compiled_sources",
-           "invalidate_stale_caches", "njit", "njit_inline", "njit_vector"]
+           "invalidate_stale_caches", "kernel_array", "njit", "njit_inline", "njit_vector"]

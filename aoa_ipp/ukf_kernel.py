@@ -29,7 +29,7 @@ import math
 
 import numpy as np
 
-from ._numba import HAVE_NUMBA, njit_vector
+from ._numba import HAVE_NUMBA, kernel_array, njit_vector
 from .kernels import wrap
 
 #: The most beacons of a compiled step: numpy sums 8 or more terms pairwise, the compiled
@@ -363,7 +363,7 @@ def blas_matches(B: int) -> bool:
     S = A @ np.swapaxes(A, -1, -2) + np.eye(B)
     K = np.swapaxes(Kt, -1, -2)
     want = K @ S @ Kt
-    got = _product(_product(np.ascontiguousarray(K), S), Kt)
+    got = _product(_product(kernel_array(K), S), Kt)
     return bool(np.array_equal(got, want))
 
 
@@ -383,7 +383,7 @@ def _flat(a, lead, tail):
     a = np.asarray(a, dtype=float)
     if a.shape != lead + tail:
         a = np.broadcast_to(a, lead + tail)
-    return np.ascontiguousarray(a).reshape((-1,) + tail)
+    return kernel_array(a).reshape((-1,) + tail)
 
 
 def predict(mean, cov, omega, model, ukf):
@@ -414,7 +414,7 @@ def update(mean, cov, z, heard, beacons, model, ukf, points=None):
     m, P = _flat(mean, lead, (3,)), _flat(cov, lead, (3, 3))
     zf = _flat(z, lead, (B,))
     hf = heard if heard.shape == lead + (B,) else np.broadcast_to(heard, lead + (B,))
-    hf = np.ascontiguousarray(hf).reshape(-1, B)
+    hf = kernel_array(hf).reshape(-1, B)
     bf = _flat(beacons, lead, (B, 2))
     prop = (np.empty((m.shape[0], 7, 3)) if ukf.redraw
             else _flat(points, lead, (7, 3)))
@@ -432,5 +432,5 @@ def update(mean, cov, z, heard, beacons, model, ukf, points=None):
 
 def summary_ok(mean, cov):
     """:func:`aoa_ipp.estimators.base.summary_ok` of (N, 3), (N, 3, 3)."""
-    return _summary_ok(np.ascontiguousarray(mean, dtype=float),
-                       np.ascontiguousarray(cov, dtype=float))
+    return _summary_ok(kernel_array(mean, dtype=float),
+                       kernel_array(cov, dtype=float))

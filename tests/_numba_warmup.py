@@ -22,9 +22,9 @@ SHORT = ["scenario.window_s=10", "runs=4"]
 GROUPS = {
     "lsla": [["planner.l=1", "planner.m=3", "scenario.duration=20"],
              ["planner.l=3", "planner.m=3", "scenario.duration=20"],
-             ["planner=tree", "scenario.duration=20"]],
+             ["planner=tree", "scenario.duration=20"],
+             ["scenario=s4", "planner=rig", "scenario.duration=20"]],
     "other": [["planner=cem", "scenario.duration=20"],
-              ["scenario=s4", "planner=rig", "scenario.duration=20"],
               # straight: the estimators without a second compile of the look-ahead
               ["estimator=pf", "planner=straight", "scenario.duration=20"],
               ["estimator=gsukf", "planner=straight", "scenario.duration=20"]],

@@ -96,3 +96,47 @@ def test_the_project_marker_matches_its_sources():
     names = {p.name for p in _numba.compiled_sources()}
     assert {"lsla_kernel.py", "tree.py", "cem.py", "rig.py", "kernels.py", "pf_kernel.py"} <= names
     assert not _numba.invalidate_stale_caches(_numba.compiled_sources(), _numba.MARKER)
+
+
+ENGINE_SIGNATURES = """
+import tempfile
+from pathlib import Path
+
+from pipeline.execution import run_batch
+from pipeline.precheck import precheck_cells
+from aoa_ipp import ukf_kernel
+from aoa_ipp.planners import cem, lsla_kernel, tree
+
+configs = [["planner.l=2", "planner.m=3"], ["planner=tree"], ["planner=tree", "planner.objective=predicted"],
+           ["planner=cem"], ["planner=cem", "planner.objective=posterior"], ["scenario=s4", "planner=rig"]]
+with tempfile.TemporaryDirectory() as tmp:
+    for i, overrides in enumerate(configs):
+        (cell,) = precheck_cells(["scenario.duration=20", "scenario.window_s=10", "runs=4", *overrides])
+        for runs in ([0], [1, 2]):  # one vehicle (arrays broadcast from one row), then two
+            out = Path(tmp) / f"{i}-{len(runs)}"
+            out.mkdir()
+            assert all(s["status"] == "ok" for _, s in run_batch(cell.config, str(out), runs))
+for f in (lsla_kernel._expand_soa, lsla_kernel.expand_level, lsla_kernel.expand_nodes,
+          tree._search_levels, cem._score_sequences, cem._rounds, ukf_kernel._predict_points,
+          ukf_kernel._predict_rest, ukf_kernel._update_points, ukf_kernel._update_rest):
+    print(f.__name__, len(f.signatures))
+"""
+
+
+@pytest.mark.slow
+def test_every_caller_runs_one_compiled_engine(tmp_path):
+    """LSLA, the tree search (its compiled loop and its Python loop), CEM (both), RIG and the
+    UKF, each for one vehicle and for two, in a process with an empty cache of its own
+    (``NUMBA_CACHE_DIR``; a cached caller does not compile its callees, so only compiling
+    shows their versions): every compiled function of the engine and of the UKF step is
+    compiled exactly once (aoa_ipp/_numba.py: a read-only array or a literal constant would
+    make numba compile the engine again, tens of seconds on a fresh machine). Slow: it
+    compiles all of them, about 1.5 min."""
+    root = Path(__file__).resolve().parents[1]
+    env = {**os.environ, "NUMBA_CACHE_DIR": str(tmp_path / "numba-cache")}
+    done = subprocess.run([sys.executable, "-c", ENGINE_SIGNATURES], cwd=root, capture_output=True,
+                          text=True, timeout=1800, env=env)
+    assert done.returncode == 0, done.stderr[-3000:]
+    counts = dict(line.split() for line in done.stdout.split("\n") if line)
+    assert len(counts) == 10
+    assert counts == {name: "1" for name in counts}, counts

@@ -32,7 +32,7 @@ from ..ukf import UKFParams
 from .base import Decision, Planner, params_from_args
 from .lsla import BRANCH_MODES, node_objective
 from .lsla_kernel import expand_nodes, kernel_constants
-from .._numba import HAVE_NUMBA, njit as _njit
+from .._numba import HAVE_NUMBA, kernel_array, njit as _njit
 
 SUMMARIES = ("mean", "p_pred", "cov", "clearance", "det_pred", "det_upd", "tr_upd",
              "pd_pred", "pd_upd")
@@ -69,9 +69,9 @@ def expand(mean, cov, omegas, run, beacons, heard, consts: tuple) -> dict:
         per_run = int(run)
     else:
         per_run, beacons, heard = 1, beacons[run], heard[run]
-    out = expand_nodes(np.ascontiguousarray(mean), np.ascontiguousarray(cov),
-                       np.ascontiguousarray(omegas, dtype=float), np.ascontiguousarray(beacons),
-                       np.ascontiguousarray(heard), per_run, *consts, True, True)
+    out = expand_nodes(kernel_array(mean), kernel_array(cov),
+                       kernel_array(omegas, dtype=float), kernel_array(beacons),
+                       kernel_array(heard), per_run, *consts, True, True)
     res = dict(zip(SUMMARIES, out))
     res.pop("p_pred")
     return res

@@ -35,7 +35,7 @@ from .belief_search import (BeliefSearch, beacons_at, belief_arrays,
                             feasible, finish, kernel_constants)
 from .lsla import node_objective
 from .lsla_kernel import expand_nodes
-from .._numba import njit as _njit
+from .._numba import kernel_array, njit as _njit
 
 #: turn rates the steer-away fallback chooses from (LSLA's default m)
 STEER_AWAY_RATES = 3
@@ -89,7 +89,8 @@ def _score_sequences(mean, cov, beacons, velocity, heard, omegas, per_run, hold,
             step += 1
             b = beacons + (step * T) * velocity if predict_beacons else beacons
             out = expand_nodes(mean, cov, own, b, heard, per_run, V, T, qdiag, sigma2,
-                               sigma2_min, range_linear, wm, wc, lam, redraw, exact, True, True)
+                               sigma2_min, range_linear, wm, wc, lam, redraw, exact, np.bool_(True),
+                               np.bool_(True))
             clearance, det_pred, det_upd, tr_upd, pd_pred, pd_upd = out[3:]
             for r in range(R):
                 obj = objective_value(objective, det_pred[r, 0], det_upd[r, 0], tr_upd[r, 0],
@@ -208,9 +209,9 @@ class CEM(BeliefSearch):
         cost_args = self.cost_rule.compiled(H * p.hold) if compiled else None
         if cost_args is not None:
             total, waypoints = _score_sequences(
-                np.ascontiguousarray(mean), np.ascontiguousarray(cov), np.ascontiguousarray(beacons),
-                np.zeros_like(beacons) if velocity is None else np.ascontiguousarray(velocity),
-                np.ascontiguousarray(heard), np.ascontiguousarray(flat, dtype=float), S, p.hold,
+                kernel_array(mean), kernel_array(cov), kernel_array(beacons),
+                np.zeros_like(beacons) if velocity is None else kernel_array(velocity),
+                kernel_array(heard), kernel_array(flat, dtype=float), S, p.hold,
                 *cost_args, p.predict_beacons, model.d_min, *consts)
             return total.reshape(n, S), waypoints.reshape(n, S, H, 2)
         cost = np.zeros(n * S)
@@ -262,10 +263,10 @@ class CEM(BeliefSearch):
             for r, rng in enumerate(state.rngs):
                 z[r, :, 1:] = rng.standard_normal((p.iterations, S - 1, H))
             best_cost, best, best_plan = _rounds(
-                mu, sigma, z, w, p.elites, p.min_std * w, np.ascontiguousarray(mean0),
-                np.ascontiguousarray(cov0), np.ascontiguousarray(beacons),
-                np.zeros_like(beacons) if velocity is None else np.ascontiguousarray(velocity),
-                np.ascontiguousarray(heard), p.hold, *cost_args, p.predict_beacons, model.d_min,
+                mu, sigma, z, w, p.elites, p.min_std * w, kernel_array(mean0),
+                kernel_array(cov0), kernel_array(beacons),
+                np.zeros_like(beacons) if velocity is None else kernel_array(velocity),
+                kernel_array(heard), p.hold, *cost_args, p.predict_beacons, model.d_min,
                 *kernel_constants(model, ukf, p.exact))
             return self._finish(state, arrays, best, best_plan, best_cost, model, ukf)
         best_cost = np.full(n, np.inf)

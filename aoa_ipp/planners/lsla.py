@@ -40,7 +40,7 @@ from ..registry import PlannerSpec, register_planner
 from ..schema import Params, param, rules
 from .base import (Belief, Decision, LookaheadUKFParams, Planner, exact_param, lookahead_ukf_param,
                    params_from_args as _params)
-from .._numba import HAVE_NUMBA
+from .._numba import HAVE_NUMBA, kernel_array
 from .lsla_kernel import expand_level, kernel_constants
 
 BRANCH_MODES = ("all", "leaf")
@@ -140,9 +140,9 @@ class LSLA(Planner):
         m = omegas.shape[0]
         if self.backend == "numba":
             out = expand_level(
-                np.ascontiguousarray(mean.reshape(n * P, 3)),
-                np.ascontiguousarray(cov.reshape(n * P, 3, 3)), omegas,
-                np.ascontiguousarray(beacons), np.ascontiguousarray(heard), P,
+                kernel_array(mean.reshape(n * P, 3)),
+                kernel_array(cov.reshape(n * P, 3, 3)), kernel_array(omegas),
+                kernel_array(beacons), kernel_array(heard), P,
                 *kernel_constants(model, ukf, self.params.exact), need_update, keep_cov)
             names = ("mean", "p_pred", "cov", "clearance", "det_pred", "det_upd", "tr_upd",
                      "pd_pred", "pd_upd")

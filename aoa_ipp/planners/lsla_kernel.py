@@ -110,9 +110,9 @@ def propagate_straight(start, u, direction, n_steps, cov, beacons, heard, d_min2
         for e in range(k):
             mean[e, 0] = start[e, 0] + (s * VT) * u[e, 0]
             mean[e, 1] = start[e, 1] + (s * VT) * u[e, 1]
-        out = _expand_soa(mean[:k], P[:k], zero_turn, beacons[:k], heard[:k], 1,
+        out = _expand_soa(mean[:k], P[:k], zero_turn, beacons[:k], heard[:k], np.int64(1),
                           V, T, qdiag, sigma2, sigma2_min, range_linear, wm, wc, lam, redraw,
-                          exact, True, True)
+                          exact, np.bool_(True), np.bool_(True))
         p_pred, p_upd = out[1], out[2]
         for e in range(k):
             for a in range(3):

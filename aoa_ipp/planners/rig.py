@@ -53,7 +53,7 @@ from ..angles import wrap
 from ..model import ModelParams
 from ..objectives import OBJECTIVES, score
 from ..ukf import UKFParams
-from .._numba import HAVE_NUMBA
+from .._numba import HAVE_NUMBA, kernel_array
 from .lsla_kernel import expand_level, kernel_constants, propagate_straight
 from ..registry import PlannerSpec, register_planner
 from ..schema import ParamError, Params, param, rules
@@ -177,8 +177,8 @@ def _edge_step(mean, cov, beacons, heard, model, ukf, exact):
     reference (libm's atan2) is used.
     """
     if HAVE_NUMBA:
-        out = expand_level(np.ascontiguousarray(mean), np.ascontiguousarray(cov), _ZERO_TURN,
-                           np.ascontiguousarray(beacons), np.ascontiguousarray(heard), 1,
+        out = expand_level(kernel_array(mean), kernel_array(cov), _ZERO_TURN,
+                           kernel_array(beacons), kernel_array(heard), 1,
                            *kernel_constants(model, ukf, exact), True, True)
         return out[1][:, 0], out[2][:, 0]
     m1, Pp, pts = ukf_mod.predict(mean, cov, np.zeros(mean.shape[0]), model, ukf, check=False)
@@ -217,9 +217,9 @@ def propagate_edges(start, direction, n_steps, cov, beacons, heard, model: Model
     d_min2 = model.d_min**2
     if compiled and E:
         P, P_pred_last, feasible = propagate_straight(
-            np.ascontiguousarray(start, dtype=float), np.ascontiguousarray(u),
-            np.ascontiguousarray(direction, dtype=float), np.ascontiguousarray(n_steps, dtype=np.int64),
-            P, np.ascontiguousarray(beacons, dtype=float), np.ascontiguousarray(heard, dtype=np.bool_),
+            kernel_array(start, dtype=float), kernel_array(u),
+            kernel_array(direction, dtype=float), kernel_array(n_steps, dtype=np.int64),
+            P, kernel_array(beacons, dtype=float), kernel_array(heard, dtype=np.bool_),
             float(d_min2), *kernel_constants(model, ukf, exact))
     n_max = int(n_steps.max()) if E and not compiled else 0
     for s in range(n_max):

@@ -47,7 +47,7 @@ from .belief_search import (BeliefSearch, beacons_at, belief_arrays,
                             branch_cost_param, expand, objective_value,
                             feasible, finish, kernel_constants)
 from .lsla import node_objective
-from .._numba import njit as _njit
+from .._numba import kernel_array, njit as _njit
 from ..kernels import chol3 as _chol3, wrap as _wrap
 from .lsla_kernel import expand_level, expand_nodes
 
@@ -190,10 +190,10 @@ def _search_levels(mean0, cov0, beacons, velocity, heard, omegas, depth, hold, b
             last = j == depth and h == hold - 1
             update = not (last and objective == 1)
             if h == 0:
-                out = expand_level(mean, cov, omegas, b[run], heard[run], 1, V, T, qdiag, sigma2,
+                out = expand_level(mean, cov, omegas, b[run], heard[run], np.int64(1), V, T, qdiag, sigma2,
                                    sigma2_min, range_linear, wm, wc, lam, redraw, exact, update, not last)
             else:
-                out = expand_nodes(mean, cov, own, b[child_run], heard[child_run], 1, V, T, qdiag,
+                out = expand_nodes(mean, cov, own, b[child_run], heard[child_run], np.int64(1), V, T, qdiag,
                                    sigma2, sigma2_min, range_linear, wm, wc, lam, redraw, exact, update, not last)
             evaluated += C
             m_pred, p_upd, clearance = out[0], out[2], out[3]
@@ -292,8 +292,8 @@ class TreeSearch(BeliefSearch):
             first = np.searchsorted(run[order], run[order], side="left")
             order = order[np.arange(order.shape[0]) - first < p.beam]
         if p.dominance:
-            keep = dominance_keep(order, run, np.ascontiguousarray(mean[:, :2]),
-                                  np.ascontiguousarray(mean[:, 2]), cov, ranked,
+            keep = dominance_keep(order, run, kernel_array(mean[:, :2]),
+                                  kernel_array(mean[:, 2]), cov, ranked,
                                   p.prune_radius, p.prune_heading, p.prune_tol)
             order = order[keep[order]]
         return np.sort(order)
@@ -315,9 +315,9 @@ class TreeSearch(BeliefSearch):
         cost_args = self.cost_rule.compiled(p.depth * p.hold) if compiled else None
         if cost_args is not None:
             chosen_cost, turns, waypoints, done, evaluated = _search_levels(
-                np.ascontiguousarray(mean0), np.ascontiguousarray(cov0), np.ascontiguousarray(beacons),
-                np.zeros_like(beacons) if velocity is None else np.ascontiguousarray(velocity),
-                np.ascontiguousarray(heard), omegas, p.depth, p.hold, p.beam, p.dominance,
+                kernel_array(mean0), kernel_array(cov0), kernel_array(beacons),
+                np.zeros_like(beacons) if velocity is None else kernel_array(velocity),
+                kernel_array(heard), kernel_array(omegas), p.depth, p.hold, p.beam, p.dominance,
                 p.prune_radius, p.prune_heading, p.prune_tol, *cost_args, p.predict_beacons,
                 model.d_min, *kernel_constants(model, ukf, p.exact))
             branch = np.empty((n, p.depth))
