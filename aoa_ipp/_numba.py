@@ -109,6 +109,9 @@ def kernel_array(a, dtype=None) -> np.ndarray:
     ``a`` itself when it is one already, else a copy (np.broadcast_to's read-only view, say,
     which is C-contiguous when it holds one element), so that each function is compiled for
     one type of array whatever its callers pass (module docstring)."""
+    if (type(a) is np.ndarray and (dtype is None or a.dtype == dtype) and a.flags.c_contiguous
+            and a.flags.writeable):
+        return a  # the common case, without np.require's checks of its arguments
     return np.require(a, dtype=dtype, requirements=("C", "W"))
 
 

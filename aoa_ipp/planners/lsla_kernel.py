@@ -45,16 +45,31 @@ from ..kernels import (atan2_poly, atan2_poly_ok, chol3 as _chol3, det3 as _det3
                        wrap_near, wrap_near_ok)
 
 
+#: kernel_constants' results by (id(model), id(ukf), exact), each beside the (frozen) model
+#: and UKF parameters it was computed from, which keeps their ids from being reused
+_CONSTANTS: dict = {}
+
+
 def kernel_constants(model, ukf, exact: bool) -> tuple:
     """The model, UKF and arithmetic arguments of the engine's entry points (everything after
-    ``parents_per_run`` up to ``need_update``), computed once per decision: ``(V, T, qdiag,
-    sigma2, sigma2_min, range_linear, wm, wc, lam, redraw, exact)``. ``range_linear`` is
-    Eq. 7's range law (``model.range_law == "linear"``: R = sigma2 d + sigma2_min, else
-    sigma2 d^2 + sigma2_min). ``exact`` evaluates the bearings with libm's ``atan2`` (the
-    exact slow path), else with :func:`aoa_ipp.kernels.atan2_poly`."""
+    ``parents_per_run`` up to ``need_update``): ``(V, T, qdiag, sigma2, sigma2_min,
+    range_linear, wm, wc, lam, redraw, exact)``. ``range_linear`` is Eq. 7's range law
+    (``model.range_law == "linear"``: R = sigma2 d + sigma2_min, else sigma2 d^2 +
+    sigma2_min). ``exact`` evaluates the bearings with libm's ``atan2`` (the exact slow
+    path), else with :func:`aoa_ipp.kernels.atan2_poly`. Computed once per pair of (frozen)
+    parameter objects and kept: a one-vehicle decision is a few hundred microseconds, of
+    which building these would be a few; the engine only reads them."""
+    key = (id(model), id(ukf), bool(exact))
+    hit = _CONSTANTS.get(key)
+    if hit is not None and hit[0] is model and hit[1] is ukf:
+        return hit[2]
     wm, wc = ukf.weights
-    return (model.V, model.T, np.diag(model.Q).copy(), model.sigma2, model.sigma2_min,
-            model.range_law == "linear", wm, wc, ukf.lam, ukf.redraw, bool(exact))
+    consts = (model.V, model.T, np.diag(model.Q).copy(), model.sigma2, model.sigma2_min,
+              model.range_law == "linear", wm, wc, ukf.lam, ukf.redraw, bool(exact))
+    if len(_CONSTANTS) >= 64:  # a bounded memory: parameter objects come and go in tests
+        _CONSTANTS.clear()
+    _CONSTANTS[key] = (model, ukf, consts)
+    return consts
 
 
 @_njit

@@ -281,7 +281,13 @@ class TreeSearch(BeliefSearch):
     levels_field = "depth"
 
     def turn_rates(self, model: ModelParams) -> np.ndarray:
-        return np.linspace(-model.turn_limit, model.turn_limit, self.params.m)
+        """The m turn rates of every node, evenly spaced over ``[-turn_limit, turn_limit]``,
+        computed once per (frozen) model and kept: the search only reads them."""
+        cached = getattr(self, "_turn_rates", None)
+        if cached is None or cached[0] is not model:
+            cached = (model, np.linspace(-model.turn_limit, model.turn_limit, self.params.m))
+            self._turn_rates = cached
+        return cached[1]
 
     def _prune(self, run, mean, cov, ranked):
         """Indices (ascending) of the nodes kept by the beam and dominance rules."""
@@ -320,10 +326,13 @@ class TreeSearch(BeliefSearch):
                 kernel_array(heard), kernel_array(omegas), p.depth, p.hold, p.beam, p.dominance,
                 p.prune_radius, p.prune_heading, p.prune_tol, *cost_args, p.predict_beacons,
                 model.d_min, *kernel_constants(model, ukf, p.exact))
-            branch = np.empty((n, p.depth))
-            plan = np.empty((n, p.depth, 2))
-            branch[done] = omegas[turns[done]]
-            plan[done] = waypoints[done]
+            if done.all():  # the common case: every run has a feasible branch
+                branch, plan = omegas[turns], waypoints
+            else:  # the rest steer away (finish)
+                branch = np.empty((n, p.depth))
+                plan = np.empty((n, p.depth, 2))
+                branch[done] = omegas[turns[done]]
+                plan[done] = waypoints[done]
             decision, away, fallback = finish(branch, plan, chosen_cost, arrays, omegas, p.depth,
                                               p.hold, p.objective, p.predict_beacons, model, ukf, p.exact)
             return decision, int(evaluated) + fallback, away
