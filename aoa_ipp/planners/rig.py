@@ -207,31 +207,31 @@ def propagate_edges(start, direction, n_steps, cov, beacons, heard, model: Model
     VT = model.V * model.T
     order = np.argsort(-n_steps, kind="stable")  # longest first: active edges are a prefix
     start, direction, n_steps = start[order], direction[order], n_steps[order]
-    P = np.array(cov[order], dtype=float)
     beacons, heard = beacons[order], heard[order]
     u = np.stack([np.cos(direction), np.sin(direction)], axis=-1)
-    feasible = np.ones(E, dtype=bool)
-    P_pred_last = np.empty_like(P)
-    mean = np.empty((E, 3))
-    mean[:, 2] = direction
     d_min2 = model.d_min**2
-    if compiled and E:
+    if compiled and E:  # propagate_straight copies the parents' covariances itself
         P, P_pred_last, feasible = propagate_straight(
             kernel_array(start, dtype=float), kernel_array(u),
             kernel_array(direction, dtype=float), kernel_array(n_steps, dtype=np.int64),
-            P, kernel_array(beacons, dtype=float), kernel_array(heard, dtype=np.bool_),
-            float(d_min2), *kernel_constants(model, ukf, exact))
-    n_max = int(n_steps.max()) if E and not compiled else 0
-    for s in range(n_max):
-        k = int(np.count_nonzero(n_steps > s))
-        mean[:k, :2] = start[:k] + (s * VT) * u[:k]
-        Pp, P[:k] = _edge_step(mean[:k], P[:k], beacons[:k], heard[:k], model, ukf, exact)
-        ending = n_steps[:k] == s + 1
-        P_pred_last[:k][ending] = Pp[ending]
-        pos = start[:k] + ((s + 1) * VT) * u[:k]
-        off = beacons[:k] - pos[:, None, :]
-        close = heard[:k] & ((off[..., 0] ** 2 + off[..., 1] ** 2) < d_min2)
-        feasible[:k] &= ~close.any(axis=-1)
+            kernel_array(cov[order], dtype=float), kernel_array(beacons, dtype=float),
+            kernel_array(heard, dtype=np.bool_), float(d_min2), *kernel_constants(model, ukf, exact))
+    else:
+        P = np.array(cov[order], dtype=float)
+        feasible = np.ones(E, dtype=bool)
+        P_pred_last = np.empty_like(P)
+        mean = np.empty((E, 3))
+        mean[:, 2] = direction
+        for s in range(int(n_steps.max()) if E else 0):
+            k = int(np.count_nonzero(n_steps > s))
+            mean[:k, :2] = start[:k] + (s * VT) * u[:k]
+            Pp, P[:k] = _edge_step(mean[:k], P[:k], beacons[:k], heard[:k], model, ukf, exact)
+            ending = n_steps[:k] == s + 1
+            P_pred_last[:k][ending] = Pp[ending]
+            pos = start[:k] + ((s + 1) * VT) * u[:k]
+            off = beacons[:k] - pos[:, None, :]
+            close = heard[:k] & ((off[..., 0] ** 2 + off[..., 1] ** 2) < d_min2)
+            feasible[:k] &= ~close.any(axis=-1)
     obj = score(P_pred_last if objective == "predicted" else P, objective)
     feasible &= np.isfinite(obj)
     inverse = np.empty(E, dtype=np.int64)
