@@ -50,6 +50,10 @@ $(STAMP): pyproject.toml
 	@test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install -q --upgrade pip
 	$(BIN)/python -m pip install -q -e '.[dev,dask,slurm,tune,rl]'
+	@# pip compiles the bytecode of what it installs, but not of an editable install's own
+	@# modules; where PYTHONDONTWRITEBYTECODE is set, Python never writes it either, and every
+	@# process (a test run starts hundreds) would compile them from source each time
+	$(BIN)/python -m compileall -q aoa_ipp pipeline analysis hydra_plugins tests bench
 	@# the tune extra's former sweeper plugin (it needs optuna 2) would break Hydra's plugin scan
 	-@$(BIN)/python -m pip uninstall -q -y hydra-optuna-sweeper >/dev/null 2>&1
 	-@$(BIN)/rerun analytics disable >/dev/null 2>&1

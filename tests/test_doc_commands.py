@@ -14,10 +14,11 @@ cheapest way that still runs the real entry point on the command's own arguments
 - any other ``python -m MODULE`` / ``python SCRIPT``: the module or script exists and its
   ``--help`` exits 0;
 - README.md's own sequence (a first result, then "Using it") runs for real at a small size
-  (4 runs of 20 s with a 10 s final window, the fewest runs a config accepts, added to each
-  ``aoa-run``; a sweep's cell directories, which Hydra names by their overrides, are renamed
-  to the names the full-size command gives), so that every ``aoa-analyze``, ``aoa-view``
-  and ``compare`` there finds the directories the commands before it wrote.
+  (4 runs of 20 s with a 10 s final window, the fewest runs a config accepts, on one pool
+  worker, added to each ``aoa-run``; a sweep's cell directories, which Hydra names by
+  their overrides, are renamed to the names the full-size command gives), so that every
+  ``aoa-analyze``, ``aoa-view`` and ``compare`` there finds the directories the commands
+  before it wrote.
 
 Commands that need what a test cannot have (a Dask scheduler, Slurm, ``pip install``, a
 plugin that is not installed, a background ``&`` job) are checked by their dry run only,
@@ -37,8 +38,10 @@ import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
 BIN = Path(sys.executable).parent
-#: added to every aoa-run of README.md's sequence: a small size of the same cells
-SMALL = ["runs=4", "scenario.duration=20", "scenario.window_s=10", "runner.progress=log"]
+#: added to every aoa-run of README.md's sequence: a small size of the same cells (one pool
+#: worker: a second would cost more to start than its half of 4 short runs)
+SMALL = ["runs=4", "scenario.duration=20", "scenario.window_s=10", "runner.progress=log",
+         "runner.workers=1"]
 SKIP_PROGRAMS = {"pip", "dask", "rerun", "ls", "git", "cd", "mkdir", "export", "echo"}
 
 

@@ -27,8 +27,9 @@ SEEDS = (0, 1)
 def cells(tmp_path_factory):
     root = tmp_path_factory.mktemp("estimators")
     res = aoa_run("-m", "experiment=estimators", "estimator=ukf,gsukf", "scenario=s1,s2",
-                  f"seed={','.join(map(str, SEEDS))}", "runs=4", "scenario.duration=30",
-                  "scenario.window_s=10", f"out={root}", cwd=root, timeout=600)
+                  f"seed={','.join(map(str, SEEDS))}", "runs=4", "runner.workers=1",
+                  "scenario.duration=30", "scenario.window_s=10", f"out={root}", cwd=root,
+                  timeout=600)
     assert res.returncode == 0, res.stderr
     res = subprocess.run([sys.executable, "-m", "analysis.cli", str(root), "--no-figures",
                           "--bootstrap", "0"], capture_output=True, text=True, timeout=600,

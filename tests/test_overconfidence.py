@@ -126,7 +126,7 @@ def tail_cells(tmp_path_factory):
 
     root = tmp_path_factory.mktemp("tail")
     for name, extra in (("no_resplit", ["estimator.resplit=0"]), ("default", [])):
-        res = aoa_run("scenario=s2", "estimator=gsukf", "seed=476", "runs=4",
+        res = aoa_run("scenario=s2", "estimator=gsukf", "seed=476", "runs=4", "runner.workers=1",
                       f"out={root / name}", *extra, cwd=root)
         assert res.returncode == 0, res.stderr
     res = subprocess.run([sys.executable, "-m", "analysis.cli", str(root), "--no-figures",

@@ -81,6 +81,31 @@ def uncached(argv, whole_sweeps=False):
         return outcome(argv, whole_sweeps)
 
 
+def declares_sweeps(argv) -> bool:
+    """Whether aoa-run's ``whole_sweeps=True`` can change what precheck says of ``argv``: only
+    without ``-m``, and only where the composed config may declare ``hydra.sweeper.params``
+    (an experiment, or another primary config or config directory); elsewhere the two modes
+    take the same path, cached or not, and one comparison checks it."""
+    if {"-m", "--multirun"} & set(argv):
+        return False
+    return any(a.startswith(("experiment=", "+experiment=", "-cn", "--config-name", "-cd",
+                             "--config-dir", "-cp", "--config-path")) for a in argv)
+
+
+def test_both_modes_are_still_compared_where_they_differ():
+    """The lines where whole_sweeps matters are compared in both modes, accepted and
+    refused (an experiment's sweep without -m is refused only with whole_sweeps=True)."""
+    from hydra.types import RunMode
+
+    with P._Composer() as composer:  # the rule's premise: the primary config declares none
+        assert not OmegaConf.select(composer.compose("config", [], RunMode.MULTIRUN),
+                                    "hydra.sweeper.params")
+    both = [(uncached(a, False), uncached(a, True)) for a in GOOD + BAD if declares_sweeps(a)]
+    assert len(both) >= 5
+    assert {whole[0] for _, whole in both} == {"cells", "error"}
+    assert any(single != whole for single, whole in both)
+
+
 @pytest.fixture
 def cold():
     """An empty cache (restored afterwards, so that other tests keep theirs)."""
@@ -93,8 +118,7 @@ def cold():
 
 @pytest.mark.parametrize("argv", GOOD + BAD, ids=[" ".join(a) or "(none)" for a in GOOD + BAD])
 def test_cached_precheck_equals_uncached(argv, cold):
-    # aoa-run's whole_sweeps=True differs only without -m
-    modes = (False,) if {"-m", "--multirun"} & set(argv) else (False, True)
+    modes = (False, True) if declares_sweeps(argv) else (False,)
     for whole_sweeps in modes:
         expected = uncached(argv, whole_sweeps)
         assert outcome(argv, whole_sweeps) == expected  # cold: composes and stores
