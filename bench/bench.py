@@ -34,6 +34,10 @@ reported with each median.
     python bench/bench.py --only leaderboard  # `make leaderboard` itself, timed (about an
                                           # hour; it rewrites docs/LEADERBOARD.md and its
                                           # figures, as make does), merged
+    python bench/bench.py --only ci       # `make test` and `.ci/run` on a fresh clone of
+                                          # HEAD, then `make test` again (bench/ci_speed.py;
+                                          # about 20 minutes), merged
+    python bench/bench.py --skip-ci       # everything but that
 """
 from __future__ import annotations
 
@@ -467,6 +471,20 @@ def bench_analysis(cell: Path | None, workdir: Path | None, repeats: int = 5) ->
     return {"reading": reading, "analysis": analysis}
 
 
+def bench_ci(result: dict) -> None:
+    """``result["ci"]``: `make test` and `.ci/run` on a fresh clone of HEAD, then `make test`
+    again (bench/ci_speed.py); a step that fails ends the run with its output."""
+    import ci_speed
+
+    print("bench: make test and .ci/run on a fresh clone of HEAD, then make test again "
+          "(about 20 minutes)", flush=True)
+    result["ci"] = ci_speed.measure()
+    if not result["ci"]["complete"]:
+        failed = result["ci"]["steps"][-1]
+        raise SystemExit(f"bench: {failed['command']} failed on the fresh clone "
+                         f"(exit {failed['exit_status']}):\n{failed.get('output_tail', '')}")
+
+
 def merge_into(path: Path, fresh: dict, what: str, measure) -> None:
     """One section of ``--only``: ``measure(result)`` adds it to bench.json's contents (``fresh``
     where there is no bench.json yet), which are written back."""
@@ -488,7 +506,7 @@ def main(argv=None):
                     help="with --only replications: measure the sweep with this many replications "
                          "(10: `make sweep REPLICATIONS=10` itself) instead of projecting from one")
     ap.add_argument("--only", choices=("deep", "replications", "engine", "analysis", "rl_env", "leaderboard",
-                                       "rig"),
+                                       "rig", "ci"),
                     default=None,
                     help="run only this section and merge it into the existing bench.json")
     ap.add_argument("--engine-against", metavar="REV", default=None,
@@ -497,6 +515,8 @@ def main(argv=None):
                     help="the 100-run cell the analysis section reads (default: made afresh)")
     ap.add_argument("--analysis-repeats", type=int, default=5,
                     help="repeats of the analysis section's measurements")
+    ap.add_argument("--skip-ci", action="store_true",
+                    help="without `make test` and `.ci/run` on a fresh clone (bench/ci_speed.py)")
     args = ap.parse_args(argv)
     args.out.mkdir(parents=True, exist_ok=True)
     import numba
@@ -535,6 +555,11 @@ def main(argv=None):
             result["leaderboard"] = bench_leaderboard(args.sweep_runs)
             stamp(result, "leaderboard")
         return merge_into(path, result, "section leaderboard", measure)
+    if args.only == "ci":
+        def measure(result):
+            bench_ci(result)
+            stamp(result, "ci")
+        return merge_into(path, result, "section ci", measure)
     if args.only == "analysis":
         def measure(result):
             print("bench: reading and analysing a 100-run cell, old and new side by side", flush=True)
@@ -609,8 +634,12 @@ def main(argv=None):
     print("bench: reading and analysing a 100-run cell, old and new side by side", flush=True)
     merged["analysis_speed"] = bench_analysis(args.analysis_cell, args.workdir,
                                               args.analysis_repeats)
-    merged["finished"] = time.strftime("%Y-%m-%dT%H:%M:%S%z")
     save("analysis_speed")
+    if not args.skip_ci:
+        bench_ci(merged)
+        save("ci")
+    merged["finished"] = time.strftime("%Y-%m-%dT%H:%M:%S%z")
+    path.write_text(json.dumps(merged, indent=2))
     print(f"bench: wrote {path}")
     result = merged
     from report import markdown

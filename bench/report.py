@@ -5,8 +5,9 @@
     python bench/report.py --check         # exit 1 when either differs from bench.json
 
 README.md holds the rows with a target of one date (the most recent in bench.json), so that
-its numbers were measured on the same host on the same day; docs/PERFORMANCE.md holds every
-row with the date and load average it was measured at. Both tables sit between the marker comments
+its numbers were measured on the same host on the same day, met or missed, each by a short
+name and its headline number; docs/PERFORMANCE.md holds every row with its details and the
+date and load average it was measured at. Both tables sit between the marker comments
 ``<!-- bench-table:begin -->`` and ``<!-- bench-table:end -->`` and are written only here.
 
 A section's date and load come from ``bench.json``: the section's own ``measured`` and
@@ -37,6 +38,9 @@ class Row:
     verdict: str
     #: False for a row only docs/PERFORMANCE.md shows (a detail of the row above it)
     readme: bool = True
+    #: README's shorter name of the measure (the full one, with its details, is in
+    #: docs/PERFORMANCE.md); None: the same
+    short: str | None = None
 
 
 def _ms(s):
@@ -80,7 +84,8 @@ def rows(result: dict) -> list[Row]:
                        f"{_ms(r['filterpy_median_s'])}, ours {_ms(r['ours_median_s'])}, numpy "
                        f"backend {_ms(r['numpy_backend_median_s'])}; same turn rate: "
                        f"{r['same_turn_rate']})", target, f"{r['speedup_vs_filterpy']:.0f}x",
-                       _verdict(r["speedup_vs_filterpy"] >= 300) if target != "-" else "-"))
+                       _verdict(r["speedup_vs_filterpy"] >= 300) if target != "-" else "-",
+                       short=f"speed-up vs node-by-node filterpy, l={r['l']}, m={r['m']}"))
     for r in result.get("rig", []):
         if r["n_samples"] == 81:
             out.append(Row("rig", f"RIG replan, r_near={r['r_near']:g} km, {r['n_samples']} "
@@ -105,7 +110,9 @@ def rows(result: dict) -> list[Row]:
                        f"vehicles deciding together, per node ({exact}slow path "
                        f"{ns['slow_path']:.0f} ns, x{leaf['speedup']:.2f}; exact path bit-identical: "
                        f"{leaf['bit_identical']})",
-                       "<= 200 ns", f"{ns['engine']:.0f} ns", _verdict(ns["engine"] <= 200)))
+                       "<= 200 ns", f"{ns['engine']:.0f} ns", _verdict(ns["engine"] <= 200),
+                       short=f"look-ahead engine, LSLA l=4, m=7 leaf level, {leaf['vehicles']} "
+                             "vehicles together, per node"))
         if roof.get("floor_ns_per_node"):
             out.append(Row("engine", f"the same against the floor: {roof['flops_per_node']['total']:.0f} "
                            f"flops per node at {roof['flops_per_cycle']} flops/cycle and "
@@ -126,13 +133,15 @@ def rows(result: dict) -> list[Row]:
                 out.append(Row("engine", f"LSLA l=4, m=7 decision, one vehicle, engine ({exact}slow "
                                f"path {ms['slow_path']:.2f} ms, x{r['speedup']:.2f}; same decision: "
                                f"{r['same_decision']})", "<= 0.6 ms", f"{ms['engine']:.2f} ms",
-                               _verdict(ms["engine"] <= 0.6)))
+                               _verdict(ms["engine"] <= 0.6),
+                               short="LSLA l=4, m=7 decision, one vehicle, engine"))
         for r in eng.get("deep", []):
             ms = r["ms_per_decision"]
             out.append(Row("engine", f"{r['planner']} decision at its defaults, one vehicle, engine "
                            f"(slow path {ms['slow_path']:.2f} ms, x{r['speedup']:.2f}; same "
                            f"decisions: {r['same_decisions']})", "<= 1.5 ms", f"{ms['engine']:.2f} ms",
-                           _verdict(ms["engine"] <= 1.5)))
+                           _verdict(ms["engine"] <= 1.5),
+                           short=f"{r['planner']} decision at its defaults, one vehicle"))
     an = result.get("analysis_speed")
     if an:
         rd, a = an["reading"], an["analysis"]
@@ -147,7 +156,9 @@ def rows(result: dict) -> list[Row]:
                            f"(median, min-max; code of {a['baseline']} {old['median_s']:.2f} s, "
                            f"x{a['speedup'][kind]:.2f}; {_outputs(a, kind)})",
                            "<= 1 s", f"{new['median_s']:.2f} s ({new['min_s']:.2f}-{new['max_s']:.2f})",
-                           _verdict(new["median_s"] <= 1.0)))
+                           _verdict(new["median_s"] <= 1.0),
+                           short=f"`aoa-analyze` CPU of a {a['runs']}-run cell in a new process, "
+                                 f"{kind}"))
             warm = a["cpu_s"].get(f"new, {kind}, warm process")
             if warm:
                 old = a["cpu_s"][f"old, {kind}, warm process"]
@@ -214,7 +225,38 @@ def rows(result: dict) -> list[Row]:
                        "analysis, document), wall", "<= 60 min",
                        f"{lb['wall_s'] / 60:.1f} min ({lb['runs_computed']} runs{spread})",
                        _verdict(lb["wall_s"] <= 3600)))
+    ci = result.get("ci")
+    if ci and ci.get("complete"):
+        out.extend(ci_rows(ci))
     return out
+
+
+def ci_rows(ci: dict) -> list[Row]:
+    """`.ci/run` and `make test` on a fresh clone, and `make test` again (bench/ci_speed.py)."""
+    steps = {s["step"]: s for s in ci["steps"]}
+    fresh, check, again = (steps["make test, fresh clone"], steps["make check"],
+                           steps["make test, again"])
+
+    def load(*ss):
+        lo, hi = min(s["load_average"]["min"] for s in ss), max(s["load_average"]["max"] for s in ss)
+        return f"load {lo:.1f}-{hi:.1f} while it ran"
+
+    def pytest(s):
+        return f"pytest {s['pytest_s'] / 60:.1f} min, " if s.get("pytest_s") else ""
+
+    rev = ci["rev"][:7]
+    return [
+        Row("ci", f"`.ci/run` on a fresh clone of {rev} (`make test`, then `make check`), wall",
+            "<= 10 min", f"{ci['ci_run_s'] / 60:.1f} min (make check {check['wall_s'] / 60:.1f} "
+            f"min; {load(fresh, check)})", _verdict(ci["ci_run_s"] <= 600),
+            short="`.ci/run` on a fresh clone, wall"),
+        Row("ci", "`make test` on a fresh clone (creating .venv, compiling, the suite), wall",
+            "<= 6 min", f"{fresh['wall_s'] / 60:.1f} min ({pytest(fresh)}{load(fresh)})",
+            _verdict(fresh["wall_s"] <= 360), short="`make test` on a fresh clone, wall"),
+        Row("ci", "`make test` again in that clone (.venv and compiled code in place), wall",
+            "<= 6 min", f"{again['wall_s'] / 60:.1f} min ({pytest(again)}{load(again)})",
+            _verdict(again["wall_s"] <= 360), short="`make test` again, wall"),
+    ]
 
 
 def when(result: dict, section: str) -> tuple[str, str]:
@@ -233,9 +275,9 @@ def _day(result: dict, section: str) -> str:
 
 
 #: sections README leaves to docs/PERFORMANCE.md: a comparison of two versions of the code,
-#: the analysis's details, the deep planners against their older 20 ms target (the engine's
-#: rows give their decision times against today's), the Gymnasium environment's throughput
-NOT_IN_README = {"sweep_speed", "analysis_speed", "deep", "rl_env", "engine_against"}
+#: the deep planners against their older 20 ms target (the engine's rows give their decision
+#: times against today's), the Gymnasium environment's throughput
+NOT_IN_README = {"sweep_speed", "deep", "rl_env", "engine_against"}
 
 
 def readme_table(result: dict) -> str:
@@ -244,13 +286,18 @@ def readme_table(result: dict) -> str:
                 if r.readme and r.target != "-" and r.section not in NOT_IN_README]
     day = max(_day(result, r.section) for r in all_rows)
     lines = ["| measure | target | measured | verdict | load |", "|---|---|---|---|---|"]
-    lines += [f"| {r.measure} | {r.target} | {r.measured} | {r.verdict} | "
+    lines += [f"| {r.short or r.measure} | {r.target} | {_brief(r)} | {r.verdict} | "
               f"{when(result, r.section)[1]} |" for r in all_rows if _day(result, r.section) == day]
     cpus = (result.get("machine") or {}).get("cpus")
     return "\n".join([f"Measured on {day} on {cpus} cores (`bench/results/bench.json`; load: the "
                       "1-minute load average when the measurement ended, which includes the "
                       "measurement itself). Every row and its date: "
                       "[docs/PERFORMANCE.md](docs/PERFORMANCE.md).", "", *lines])
+
+
+def _brief(r: Row) -> str:
+    """The measured value without its parenthesised details, for a row README shortens."""
+    return r.measured.split(" (")[0] if r.short else r.measured
 
 
 def full_table(result: dict) -> str:

@@ -48,9 +48,9 @@ def test_readme_table_has_one_date_and_the_numbers_of_bench_json():
     untargeted = [r for r in report.rows(RESULT) if r.target == "-"]
     assert older and untargeted
     for r in older + untargeted:
-        assert f"| {r.measure} |" not in report.readme_table(aged)
+        assert f"| {r.short or r.measure} |" not in report.readme_table(aged)
         assert f"| {r.measure} |" in report.full_table(aged)
-    assert all(f"| {r.measure} |" in table for r in report.rows(RESULT)
+    assert all(f"| {r.short or r.measure} |" in table for r in report.rows(RESULT)
                if r.target != "-" and r.readme and r.section not in report.NOT_IN_README)
 
 
@@ -87,3 +87,41 @@ def test_the_analysis_rows_say_which_outputs_differ_from_the_baseline():
         "(results changed since the baseline)")
     assert report._outputs(a, "no figures") == "outputs identical: True"
     assert report._outputs({"outputs_identical": True}, "figures") == "outputs identical: True"
+
+
+def _ci_step(name, wall_s, pytest_s, lo, hi):
+    return {"step": name, "command": "make x", "wall_s": wall_s, "pytest_s": pytest_s,
+            "exit_status": 0, "load_average": {"min": lo, "median": lo, "max": hi, "samples": 3}}
+
+
+def test_ci_rows_show_each_target_met_or_missed_in_both_tables():
+    ci = {"rev": "0123456789abcdef", "complete": True, "ci_run_s": 612.0, "steps": [
+        _ci_step("make test, fresh clone", 582.0, 450.0, 1.5, 2.4),
+        _ci_step("make check", 30.0, None, 1.9, 2.1),
+        _ci_step("make test, again", 354.0, 340.0, 2.0, 2.2)]}
+    fresh, test, again = report.ci_rows(ci)
+    assert [r.verdict for r in (fresh, test, again)] == ["missed", "missed", "met"]
+    assert fresh.measured == "10.2 min (make check 0.5 min; load 1.5-2.4 while it ran)"
+    assert test.measured == "9.7 min (pytest 7.5 min, load 1.5-2.4 while it ran)"
+    assert "0123456" in fresh.measure
+    result = copy.deepcopy(RESULT)
+    result["ci"] = ci
+    result.setdefault("dates", {})["ci"] = {"measured": "2099-01-01T00:00:00+0000",
+                                             "load_average": [2.0, 2.0, 2.0]}
+    readme, full = report.readme_table(result), report.full_table(result)
+    assert "| `.ci/run` on a fresh clone, wall | <= 10 min | 10.2 min | missed | 2.0 |" in readme
+    assert "| `make test` again, wall | <= 6 min | 5.9 min | met | 2.0 |" in readme
+    assert f"| {test.measure} | <= 6 min | {test.measured} | missed | 2099-01-01 00:00 UTC |" in full
+
+
+def test_ci_speed_times_a_make_step_and_reads_pytests_own_clock(tmp_path):
+    spec = importlib.util.spec_from_file_location("ci_speed", ROOT / "bench" / "ci_speed.py")
+    ci_speed = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(ci_speed)
+    (tmp_path / "Makefile").write_text("test:\n\t@echo '....'\n\t@echo '3 passed, 1 skipped in "
+                                       "1.50s (0:00:01)'\nbad:\n\t@echo boom >&2; exit 4\n")
+    step = ci_speed._step("t", "test", tmp_path, dict(__import__("os").environ))
+    assert step["exit_status"] == 0 and step["pytest_s"] == 1.5 and step["wall_s"] > 0
+    assert step["load_average"]["samples"] >= 1 and "output_tail" not in step
+    bad = ci_speed._step("b", "bad", tmp_path, dict(__import__("os").environ))
+    assert bad["exit_status"] != 0 and bad["pytest_s"] is None and "boom" in bad["output_tail"]
