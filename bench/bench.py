@@ -382,27 +382,18 @@ def bench_leaderboard(runs: int) -> dict:
     if board.is_dir() and any(board.rglob("cell.json")):
         raise SystemExit(f"bench: {board} already holds cells, which make leaderboard would "
                          "resume instead of computing; move it away first")
-    loads: list[float] = []
-    stop = threading.Event()
+    from ci_speed import load_sampler, load_summary
 
-    def sample():
-        while not stop.wait(30.0):
-            loads.append(os.getloadavg()[0])
-
-    sampler = threading.Thread(target=sample, daemon=True)
-    sampler.start()
+    loads, stop = load_sampler(last_sample=False)
     env = dict(os.environ, RERUN_ANALYTICS="0")
     try:
         wall, peak = run_measured(["make", "-C", str(ROOT), "leaderboard", f"RUNS={runs}"], env)
     finally:
-        stop.set()
-        sampler.join()
+        stop()
     sim_s, write_s, cells, computed = cell_seconds(board)
     result = {"runs": runs, "cells": cells, "runs_computed": computed, "wall_s": wall,
               "peak_rss_bytes": peak, "worker_simulate_s": sim_s, "worker_write_s": write_s,
-              "load_average_while_running": {
-                  "min": min(loads), "median": float(np.median(loads)), "max": max(loads),
-                  "samples": len(loads)} if loads else None}
+              "load_average_while_running": load_summary(loads)}
     print(f"  leaderboard: {cells} cells, {computed} runs computed, {wall / 60:.1f} min wall", flush=True)
     return result
 

@@ -27,6 +27,7 @@ import json
 import os
 import re
 import shutil
+import statistics
 import subprocess
 import sys
 import tempfile
@@ -42,9 +43,10 @@ STEPS = (("make test, fresh clone", "test"), ("make check", "check"),
 PYTEST_SUMMARY = re.compile(r"\b\d+ passed\b.* in ([0-9.]+)s\b")
 
 
-def _load_sampler(every_s: float = 30.0):
+def load_sampler(every_s: float = 30.0, last_sample: bool = True):
     """(samples, stop): ``samples`` fills with the 1-minute load average every ``every_s``
-    until ``stop()`` is called, which also takes a last sample."""
+    until ``stop()`` is called, which also takes a last sample (unless not ``last_sample``).
+    bench/bench.py's leaderboard section uses it too."""
     samples: list[float] = []
     done = threading.Event()
 
@@ -58,14 +60,23 @@ def _load_sampler(every_s: float = 30.0):
     def stop():
         done.set()
         thread.join()
-        samples.append(os.getloadavg()[0])
+        if last_sample:
+            samples.append(os.getloadavg()[0])
 
     return samples, stop
 
 
+def load_summary(samples: list[float]) -> dict | None:
+    """min, median, max and count of load samples (None for none)."""
+    if not samples:
+        return None
+    return {"min": min(samples), "median": statistics.median(samples), "max": max(samples),
+            "samples": len(samples)}
+
+
 def _step(name: str, target: str, clone: Path, env: dict) -> dict:
     print(f"ci_speed: {name}: make {target} in {clone}", flush=True)
-    samples, stop = _load_sampler()
+    samples, stop = load_sampler()
     t0 = time.perf_counter()
     proc = subprocess.run(["make", "-C", str(clone), target], env=env, capture_output=True,
                           text=True)
@@ -75,8 +86,7 @@ def _step(name: str, target: str, clone: Path, env: dict) -> dict:
     pytest = PYTEST_SUMMARY.findall(proc.stdout)
     step = {"step": name, "command": f"make {target}", "wall_s": wall,
             "pytest_s": float(pytest[-1]) if pytest else None, "exit_status": proc.returncode,
-            "load_average": {"min": min(samples), "median": sorted(samples)[len(samples) // 2],
-                             "max": max(samples), "samples": len(samples)}}
+            "load_average": load_summary(samples)}
     if proc.returncode != 0:
         step["output_tail"] = out[-3000:]
     print(f"ci_speed: {name}: {wall / 60:.1f} min wall"
