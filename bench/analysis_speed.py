@@ -11,11 +11,16 @@ system, from the OS's accounting of waited-for children) whole: interpreter star
 imports, reading, metrics, writing, figures. Beside it (``..., warm process``) the CPU time
 of ``analysis.cli.analyze_cell`` on a second copy in a process that has analysed a first
 one: what each further cell costs a worker of a sweep's analysis, without the fixed costs
-of a process (imports, numba's first call, matplotlib's mathtext parser). Old and new alternate, so both see the same
-machine load; medians with the lowest and highest. The outputs of the last round (stdout,
-metrics.json, series.csv, the figures) are compared byte for byte; where they differ, the
-keys of metrics.json whose values differ and the keys only the new code writes are recorded
-(changes of the results since the baseline, which the speed-ups did not make).
+of a process (imports, numba's first call, matplotlib's mathtext parser). And (``new,
+fixed cost of a process``) the CPU time of a child that does only what every new
+``aoa-analyze`` process of this code must do before its analysis: start Python, import
+numpy and scipy.special (the metrics' quantiles) and read one run file by the compiled
+reader (importing numba, its start-up, loading its cached machine code). Old and new
+alternate, so both see the same machine load; medians with the lowest and highest. The
+outputs of the last round (stdout, metrics.json, series.csv, the figures) are compared
+byte for byte; where they differ, the keys of metrics.json whose values differ and the
+keys only the new code writes are recorded (changes of the results since the baseline,
+which the speed-ups did not make).
 """
 from __future__ import annotations
 
@@ -36,6 +41,8 @@ ROOT = Path(__file__).resolve().parents[1]
 #: main before the compiled record scan and the analysis speed-ups.
 BASELINE = "4ea2c1f"
 OUTPUTS = ("metrics.json", "series.csv", "objective.png", "trajectory.png", "nees.png")
+#: the key of ``cpu_s`` that holds the fixed cost of a new process (this tree's code)
+FIXED_KEY = "new, fixed cost of a process"
 
 
 def _unpack(ref: str, into: Path) -> Path:
@@ -61,19 +68,24 @@ def _copy_cell(cell: Path, to: Path) -> Path:
     return to
 
 
-def _analyze(tree: Path, cell: Path, figures: bool) -> tuple[float, str]:
-    """CPU seconds (user + system) of one aoa-analyze child on ``cell``, and its stdout."""
+def _child(tree: Path, cmd: list[str], cwd: Path) -> tuple[float, str]:
+    """CPU seconds (user + system, the OS's accounting of the waited-for child) of ``cmd``
+    run with ``tree``'s code first on its path, and its stdout; a failure ends the bench."""
     env = dict(os.environ, PYTHONPATH=str(tree), RERUN_ANALYTICS="0")
-    cmd = [sys.executable, "-m", "analysis.cli", str(cell), "--jobs", "1"]
     before = resource.getrusage(resource.RUSAGE_CHILDREN)
-    proc = subprocess.run(cmd + ([] if figures else ["--no-figures"]), env=env, cwd=cell.parent,
-                          capture_output=True, text=True)
+    proc = subprocess.run(cmd, env=env, cwd=cwd, capture_output=True, text=True)
     after = resource.getrusage(resource.RUSAGE_CHILDREN)
     if proc.returncode != 0:
         raise SystemExit(f"analysis_speed: {' '.join(cmd)} exited {proc.returncode}:\n"
                          f"{proc.stderr}")
-    cpu = (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
-    return cpu, proc.stdout.replace(str(cell), "CELL")
+    return (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime), proc.stdout
+
+
+def _analyze(tree: Path, cell: Path, figures: bool) -> tuple[float, str]:
+    """CPU seconds (user + system) of one aoa-analyze child on ``cell``, and its stdout."""
+    cmd = [sys.executable, "-m", "analysis.cli", str(cell), "--jobs", "1"]
+    cpu, stdout = _child(tree, cmd + ([] if figures else ["--no-figures"]), cell.parent)
+    return cpu, stdout.replace(str(cell), "CELL")
 
 
 #: A child that analyses one copy of the cell (warm-up: imports, numba's caches, matplotlib's
@@ -93,14 +105,24 @@ print(cpu() - t0)
 """
 
 
+#: A child that does only what every new aoa-analyze process pays before its analysis.
+_FIXED = """
+import sys
+import numpy, scipy.special
+from pipeline.log_reader import read_run
+read_run(sys.argv[1])
+"""
+
+
+def _fixed_cost(tree: Path, run_file: Path) -> float:
+    """CPU seconds of a child that imports what the analysis needs and reads ``run_file``:
+    the least a new aoa-analyze process of ``tree`` costs."""
+    return _child(tree, [sys.executable, "-c", _FIXED, str(run_file)], run_file.parent)[0]
+
+
 def _analyze_warm(tree: Path, first: Path, second: Path, figures: bool) -> float:
-    env = dict(os.environ, PYTHONPATH=str(tree), RERUN_ANALYTICS="0")
-    proc = subprocess.run([sys.executable, "-c", _WARM, str(first), str(second),
-                           "1" if figures else "0"], env=env, cwd=first.parent,
-                          capture_output=True, text=True)
-    if proc.returncode != 0:
-        raise SystemExit(f"analysis_speed: warm analysis exited {proc.returncode}:\n{proc.stderr}")
-    return float(proc.stdout.split()[-1])
+    cmd = [sys.executable, "-c", _WARM, str(first), str(second), "1" if figures else "0"]
+    return float(_child(tree, cmd, first.parent)[1].split()[-1])
 
 
 def measure(cell, baseline: str = BASELINE, repeats: int = 5) -> dict:
@@ -130,6 +152,9 @@ def measure(cell, baseline: str = BASELINE, repeats: int = 5) -> dict:
                                              _copy_cell(cell, copy.parent / "warm2" / cell.name),
                                              figures)
                         cpu.setdefault(f"{key}, warm process", []).append(warm)
+                        if name == "new" and not figures:
+                            cpu.setdefault(FIXED_KEY, []).append(
+                                _fixed_cost(tree, min(copy.glob("run_*.mcap"))))
                     outputs[key] = {"stdout": stdout.encode(), **{
                         f: (copy / f).read_bytes() if (copy / f).exists() else None
                         for f in OUTPUTS if figures or f.endswith((".json", ".csv"))}}

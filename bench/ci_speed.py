@@ -15,10 +15,14 @@ other, each its own ``make`` with CI's environment (``RERUN_ANALYTICS=0``):
 3. ``make test`` again: the suite alone, with the environment and the compiled code in
    place, as a developer runs it a second time.
 
-Each step records its wall time, pytest's own ``in N s`` where it prints one, and the
-1-minute load average sampled every 30 s while it ran (the measurement itself keeps about
-two cores busy, so a load well above 2 means something else was running). A step that
-fails ends the measurement with its exit status and the tail of its output.
+Each step records its wall time, pytest's own ``in N s`` where it prints one, its CPU
+seconds and the 1-minute load average sampled every 30 s while it ran (the measurement
+itself keeps about two cores busy, so a load well above 2 means something else was
+running). The CPU seconds are user + system time of ``make`` and of every process it
+waited for, and of theirs in turn (the OS's accounting of waited-for children): a process
+whose parent was killed before it could wait for it is left out, so they are a lower
+bound of the work, and that work over the cores a lower bound of the wall time. A step
+that fails ends the measurement with its exit status and the tail of its output.
 """
 from __future__ import annotations
 
@@ -26,6 +30,7 @@ import argparse
 import json
 import os
 import re
+import resource
 import shutil
 import statistics
 import subprocess
@@ -77,21 +82,25 @@ def load_summary(samples: list[float]) -> dict | None:
 def _step(name: str, target: str, clone: Path, env: dict) -> dict:
     print(f"ci_speed: {name}: make {target} in {clone}", flush=True)
     samples, stop = load_sampler()
+    before = resource.getrusage(resource.RUSAGE_CHILDREN)
     t0 = time.perf_counter()
     proc = subprocess.run(["make", "-C", str(clone), target], env=env, capture_output=True,
                           text=True)
     wall = time.perf_counter() - t0
+    after = resource.getrusage(resource.RUSAGE_CHILDREN)
     stop()
     out = proc.stdout + proc.stderr
     pytest = PYTEST_SUMMARY.findall(proc.stdout)
+    cpu = (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
     step = {"step": name, "command": f"make {target}", "wall_s": wall,
-            "pytest_s": float(pytest[-1]) if pytest else None, "exit_status": proc.returncode,
+            "pytest_s": float(pytest[-1]) if pytest else None, "cpu_s": cpu,
+            "exit_status": proc.returncode,
             "load_average": load_summary(samples)}
     if proc.returncode != 0:
         step["output_tail"] = out[-3000:]
     print(f"ci_speed: {name}: {wall / 60:.1f} min wall"
           + (f" (pytest {step['pytest_s']:.0f} s)" if step["pytest_s"] else "")
-          + f", exit {proc.returncode}, load {step['load_average']['median']:.1f}", flush=True)
+          + f", {cpu:.0f} CPU-s, exit {proc.returncode}, load {step['load_average']['median']:.1f}", flush=True)
     return step
 
 

@@ -166,6 +166,13 @@ def rows(result: dict) -> list[Row]:
                                f"one (a sweep's worker; code of {a['baseline']} {old['median_s']:.2f} s, "
                                f"x{a['speedup'][kind + ', warm process']:.2f})", "-",
                                f"{warm['median_s']:.2f} s ({warm['min_s']:.2f}-{warm['max_s']:.2f})", "-"))
+        fixed = a["cpu_s"].get("new, fixed cost of a process")  # bench/analysis_speed.py
+        if fixed:
+            out.append(Row("analysis_speed", "the fixed cost of any new `aoa-analyze` process: "
+                           "Python, numpy, scipy.special and one run file read by the compiled "
+                           "reader (median, min-max)", "-",
+                           f"{fixed['median_s']:.2f} s ({fixed['min_s']:.2f}-{fixed['max_s']:.2f})",
+                           "-"))
     for r in (result.get("rl_env") or {}).get("rows", []):
         out.append(Row("rl_env", f"Gymnasium vector environment, scenario 1, N = {r['n']}: native "
                        f"(SyncVectorEnv of {r['n']} copies {r['sync']['steps_per_s']:.0f} steps/s)",
@@ -244,6 +251,14 @@ def ci_rows(ci: dict) -> list[Row]:
     def pytest(s):
         return f"pytest {s['pytest_s'] / 60:.1f} min, " if s.get("pytest_s") else ""
 
+    cpus = ci.get("cpus") or 1
+
+    def work(s):
+        # CPU seconds over the cores: the least wall time that work can take (ci_speed.py)
+        cpu = s.get("cpu_s")
+        return (f"{cpu:,.0f} CPU-s, at least {cpu / cpus / 60:.1f} min on {cpus} cores; "
+                if cpu else "")
+
     rev = ci["rev"][:7]
     return [
         Row("ci", f"`.ci/run` on a fresh clone of {rev} (`make test`, then `make check`), wall",
@@ -251,10 +266,10 @@ def ci_rows(ci: dict) -> list[Row]:
             f"min; {load(fresh, check)})", _verdict(ci["ci_run_s"] <= 600),
             short="`.ci/run` on a fresh clone, wall"),
         Row("ci", "`make test` on a fresh clone (creating .venv, compiling, the suite), wall",
-            "<= 6 min", f"{fresh['wall_s'] / 60:.1f} min ({pytest(fresh)}{load(fresh)})",
+            "<= 6 min", f"{fresh['wall_s'] / 60:.1f} min ({pytest(fresh)}{work(fresh)}{load(fresh)})",
             _verdict(fresh["wall_s"] <= 360), short="`make test` on a fresh clone, wall"),
         Row("ci", "`make test` again in that clone (.venv and compiled code in place), wall",
-            "<= 6 min", f"{again['wall_s'] / 60:.1f} min ({pytest(again)}{load(again)})",
+            "<= 6 min", f"{again['wall_s'] / 60:.1f} min ({pytest(again)}{work(again)}{load(again)})",
             _verdict(again["wall_s"] <= 360), short="`make test` again, wall"),
     ]
 

@@ -89,9 +89,24 @@ def test_the_analysis_rows_say_which_outputs_differ_from_the_baseline():
     assert report._outputs({"outputs_identical": True}, "figures") == "outputs identical: True"
 
 
-def _ci_step(name, wall_s, pytest_s, lo, hi):
-    return {"step": name, "command": "make x", "wall_s": wall_s, "pytest_s": pytest_s,
+def test_the_fixed_cost_of_an_analysis_process_is_a_row_where_it_was_measured():
+    result = copy.deepcopy(RESULT)
+    cpu_s = result["analysis_speed"]["analysis"]["cpu_s"]
+    cpu_s.pop("new, fixed cost of a process", None)
+    assert not [r for r in report.rows(result) if "fixed cost" in r.measure]
+    cpu_s["new, fixed cost of a process"] = {"median_s": 0.97, "min_s": 0.9, "max_s": 1.25,
+                                             "values_s": [0.9, 0.97, 1.25]}
+    (row,) = [r for r in report.rows(result) if "fixed cost" in r.measure]
+    assert row.measured == "0.97 s (0.90-1.25)" and row.target == "-"
+    assert f"| {row.measure} | - | 0.97 s (0.90-1.25) |" in report.full_table(result)
+
+
+def _ci_step(name, wall_s, pytest_s, lo, hi, cpu_s=None):
+    step = {"step": name, "command": "make x", "wall_s": wall_s, "pytest_s": pytest_s,
             "exit_status": 0, "load_average": {"min": lo, "median": lo, "max": hi, "samples": 3}}
+    if cpu_s is not None:
+        step["cpu_s"] = cpu_s
+    return step
 
 
 def test_ci_rows_show_each_target_met_or_missed_in_both_tables():
@@ -112,16 +127,26 @@ def test_ci_rows_show_each_target_met_or_missed_in_both_tables():
     assert "| `.ci/run` on a fresh clone, wall | <= 10 min | 10.2 min | missed | 2.0 |" in readme
     assert "| `make test` again, wall | <= 6 min | 5.9 min | met | 2.0 |" in readme
     assert f"| {test.measure} | <= 6 min | {test.measured} | missed | 2099-01-01 00:00 UTC |" in full
+    # with the steps' CPU seconds: the least wall time that work takes on the cores
+    ci["cpus"] = 2
+    ci["steps"][0] = _ci_step("make test, fresh clone", 582.0, 450.0, 1.5, 2.4, cpu_s=1110.0)
+    assert report.ci_rows(ci)[1].measured == (
+        "9.7 min (pytest 7.5 min, 1,110 CPU-s, at least 9.2 min on 2 cores; "
+        "load 1.5-2.4 while it ran)")
 
 
 def test_ci_speed_times_a_make_step_and_reads_pytests_own_clock(tmp_path):
     spec = importlib.util.spec_from_file_location("ci_speed", ROOT / "bench" / "ci_speed.py")
     ci_speed = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(ci_speed)
+    # the test target burns CPU in a child of make's child: its seconds are the step's too
+    burn = f"{sys.executable} -c 'sum(i * i for i in range(3_000_000))'"
     (tmp_path / "Makefile").write_text("test:\n\t@echo '....'\n\t@echo '3 passed, 1 skipped in "
-                                       "1.50s (0:00:01)'\nbad:\n\t@echo boom >&2; exit 4\n")
+                                       f"1.50s (0:00:01)'\n\t@sh -c \"{burn}\"\n"
+                                       "bad:\n\t@echo boom >&2; exit 4\n")
     step = ci_speed._step("t", "test", tmp_path, dict(__import__("os").environ))
     assert step["exit_status"] == 0 and step["pytest_s"] == 1.5 and step["wall_s"] > 0
+    assert step["cpu_s"] >= 0.05, step["cpu_s"]
     assert step["load_average"]["samples"] >= 1 and "output_tail" not in step
     bad = ci_speed._step("b", "bad", tmp_path, dict(__import__("os").environ))
     assert bad["exit_status"] != 0 and bad["pytest_s"] is None and "boom" in bad["output_tail"]
