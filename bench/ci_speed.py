@@ -100,7 +100,8 @@ def _step(name: str, target: str, clone: Path, env: dict) -> dict:
         step["output_tail"] = out[-3000:]
     print(f"ci_speed: {name}: {wall / 60:.1f} min wall"
           + (f" (pytest {step['pytest_s']:.0f} s)" if step["pytest_s"] else "")
-          + f", {cpu:.0f} CPU-s, exit {proc.returncode}, load {step['load_average']['median']:.1f}", flush=True)
+          + f", {cpu:.0f} CPU-s, exit {proc.returncode}, "
+          f"load {step['load_average']['median']:.1f}", flush=True)
     return step
 
 
